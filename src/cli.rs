@@ -1,0 +1,259 @@
+//! Command-line flags, turned into a validated plan before anything runs.
+
+use crate::eval::scripted::{self, PickCriteria, ScriptedReport};
+use crate::robot::model::RobotModel;
+use crate::robot::motion::MotionConfig;
+use crate::scene::Scene;
+use crate::sim::SimConfig;
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "gazegrasp",
+    version,
+    about = "A simulation-first digital twin of gaze-guided robotic grasping"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Runs the main job on the embedded default scenario (for now: the
+    /// scripted picks of the paper's twelve objects) and prints a table.
+    Demo {
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Picks each object of a scene with a grasp computed from its geometry.
+    ScriptedPick {
+        /// Scene file (default: the embedded scenes/paper-objects.toml).
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Only these objects (comma-separated names).
+        #[arg(long, value_delimiter = ',')]
+        objects: Vec<String>,
+        /// Overrides the scene's placement seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// A URDF to use instead of the scene's robot.
+        #[arg(long)]
+        urdf: Option<PathBuf>,
+        /// Worker threads (each pick runs in its own world).
+        #[arg(long, default_value_t = default_threads())]
+        threads: usize,
+    },
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchWhat {
+    /// Real-time factor of the physics with the arm moving.
+    Physics {
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Simulated seconds.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+    },
+}
+
+fn default_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(4)
+}
+
+/// Parses flags and runs; errors are printed by `main` with their causes.
+pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            // clap prints help and version to stdout and usage errors to stderr.
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return Ok(ExitCode::from(code));
+        }
+    };
+    match cli.command {
+        Command::Demo { json } => {
+            check_output(json.as_deref())?;
+            let scene = Scene::paper_objects().context("loading the embedded scene")?;
+            let model = RobotModel::panda();
+            let report = scripted_picks(&scene, &model, &[], default_threads());
+            finish(&report, json.as_deref())
+        }
+        Command::ScriptedPick {
+            scene,
+            json,
+            objects,
+            seed,
+            urdf,
+            threads,
+        } => {
+            check_output(json.as_deref())?;
+            if threads == 0 {
+                bail!("--threads must be at least 1");
+            }
+            let scene = load_scene(scene.as_deref(), seed)?;
+            for n in &objects {
+                if scene.object(n).is_none() {
+                    let names: Vec<&str> =
+                        scene.objects.iter().map(|o| o.def.name.as_str()).collect();
+                    bail!(
+                        "--objects: `{n}` is not in scene `{}`; it has: {}",
+                        scene.file.name,
+                        names.join(", ")
+                    );
+                }
+            }
+            let model = load_model(urdf.as_deref().or(scene.urdf.as_deref()))?;
+            let report = scripted_picks(&scene, &model, &objects, threads);
+            finish(&report, json.as_deref())
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Physics {
+                    scene,
+                    json,
+                    seconds,
+                },
+        } => {
+            check_output(json.as_deref())?;
+            if !(seconds > 0.0 && seconds <= 3600.0) {
+                bail!("--seconds {seconds}: must be in (0, 3600]");
+            }
+            let scene = load_scene(scene.as_deref(), None)?;
+            let model = load_model(scene.urdf.as_deref())?;
+            let r = crate::eval::bench::physics(&scene, &model, seconds)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
+            if let Some(p) = json {
+                crate::io::write_json(&p, &r)?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn load_scene(path: Option<&Path>, seed: Option<u64>) -> Result<Scene> {
+    Ok(match path {
+        Some(p) => Scene::load(p, seed)?,
+        None => match seed {
+            Some(s) => Scene::from_str(
+                crate::scene::PAPER_OBJECTS,
+                Path::new("scenes/paper-objects.toml"),
+                Some(s),
+            )?,
+            None => Scene::paper_objects()?,
+        },
+    })
+}
+
+fn load_model(urdf: Option<&Path>) -> Result<RobotModel> {
+    let model = match urdf {
+        Some(p) => RobotModel::from_file(p)?,
+        None => RobotModel::panda(),
+    };
+    for w in &model.warnings {
+        eprintln!("warning: {}: {w}", model.source.display());
+    }
+    Ok(model)
+}
+
+/// Fails early if an output file cannot be written where asked.
+fn check_output(path: Option<&Path>) -> Result<()> {
+    if let Some(p) = path {
+        let dir = p
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        if !dir.is_dir() {
+            bail!(
+                "{}: the directory {} does not exist",
+                p.display(),
+                dir.display()
+            );
+        }
+        if p.is_dir() {
+            bail!("{}: is a directory", p.display());
+        }
+    }
+    Ok(())
+}
+
+fn scripted_picks(
+    scene: &Scene,
+    model: &RobotModel,
+    only: &[String],
+    threads: usize,
+) -> ScriptedReport {
+    let start = std::time::Instant::now();
+    let r = scripted::run(
+        scene,
+        model,
+        only,
+        &SimConfig::default(),
+        &MotionConfig::default(),
+        &PickCriteria::default(),
+        threads,
+    );
+    eprintln!(
+        "{} picks in {:.1} s",
+        r.total,
+        start.elapsed().as_secs_f64()
+    );
+    r
+}
+
+fn finish(report: &ScriptedReport, json: Option<&Path>) -> Result<ExitCode> {
+    print_table(report);
+    if let Some(p) = json {
+        crate::io::write_json(p, report)?;
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_table(r: &ScriptedReport) {
+    println!(
+        "scene {}: lift {:.2} m, hold {:.1} s",
+        r.scene, r.criteria.lift_m, r.criteria.hold_s
+    );
+    println!(
+        "{:<16} {:<9} {:>8} {:>8} {:>8} {:>13}  {}",
+        "object", "category", "width_m", "lifted_m", "slip_m", "fingers_N", "result"
+    );
+    for o in &r.objects {
+        println!(
+            "{:<16} {:<9} {:>8.4} {:>8.4} {:>8.4} {:>6.1} {:>6.1}  {}",
+            o.name,
+            o.category,
+            o.grasp_width_m,
+            o.lifted_m,
+            o.slip_m,
+            o.finger_force_n[0],
+            o.finger_force_n[1],
+            if o.held {
+                "held".to_owned()
+            } else {
+                format!("FAILED: {}", o.failure.as_deref().unwrap_or("?"))
+            }
+        );
+    }
+    println!("succeeded {}/{}", r.succeeded, r.total);
+}

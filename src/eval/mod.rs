@@ -1,0 +1,6 @@
+//! Evaluation: code that may read the simulator's ground truth to score the
+//! system or to script it (scripted picks, benchmarks). Nothing in the
+//! perception or control path may depend on this module.
+
+pub mod bench;
+pub mod scripted;

@@ -1,0 +1,350 @@
+//! Scripted picks: for each object of a scene, a top-down grasp computed from
+//! the object's own geometry (ground truth), executed in physics, lifted and
+//! held. Success is decided by contact and friction alone.
+
+use crate::math::convert::{pose_to_rapier, vec_to_rapier};
+use crate::math::Pose;
+use crate::robot::kinematics::Chain;
+use crate::robot::model::RobotModel;
+use crate::robot::motion::{Grasp, Motion, MotionConfig, PANDA_MAX_WIDTH_M};
+use crate::scene::Scene;
+use crate::sim::{shapes::object_compound, SimArm, SimConfig, SimWorld};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use rapier3d::parry::query::Ray;
+use serde::Serialize;
+
+/// Distance from the TCP down to the fingertips of the Panda hand.
+const TCP_TO_TIP_M: f64 = 0.126 - 0.1034;
+/// Length of the finger pad that can touch the object, measured up from the tip.
+const PAD_LENGTH_M: f64 = 0.045;
+/// Half the width of a finger pad (across the closing direction).
+const PAD_HALF_WIDTH_M: f64 = 0.008;
+
+/// How a pick is scored.
+#[derive(Clone, Debug, Serialize)]
+pub struct PickCriteria {
+    pub lift_m: f64,
+    pub hold_s: f64,
+    /// The object must have risen at least this much at the end of the hold.
+    pub min_rise_m: f64,
+    /// Contact force each finger must still press with (ManiSkill's 0.5 N).
+    pub min_finger_force_n: f64,
+}
+
+impl Default for PickCriteria {
+    fn default() -> Self {
+        PickCriteria {
+            lift_m: 0.10,
+            hold_s: 2.0,
+            min_rise_m: 0.09,
+            min_finger_force_n: 0.5,
+        }
+    }
+}
+
+/// The result of one scripted pick.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct PickResult {
+    pub name: String,
+    pub category: String,
+    /// Rise of the object's centre of mass at the end of the hold.
+    pub lifted_m: f64,
+    pub held: bool,
+    pub grasp_width_m: f64,
+    pub grasp_yaw_deg: f64,
+    /// How far the object slid down in the fingers during the hold.
+    pub slip_m: f64,
+    pub finger_force_n: [f64; 2],
+    pub sim_time_s: f64,
+    /// Why it failed, if it did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub failure: Option<String>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ScriptedReport {
+    pub scene: String,
+    pub objects: Vec<PickResult>,
+    pub succeeded: usize,
+    pub total: usize,
+    pub criteria: PickCriteria,
+}
+
+/// A top-down grasp from the object's geometry: the closing direction with
+/// the narrowest chord through the centre of mass, at a height that keeps the
+/// fingertips just above the table.
+pub fn plan_top_down(
+    world: &SimWorld,
+    object: usize,
+    table_top_z: f64,
+) -> Result<(Grasp, f64), String> {
+    let shape = object_compound(&world.objects[object].def.collision)
+        .ok_or("degenerate collision shape")?;
+    let world_from_object = world.object_pose(object);
+    let pose = pose_to_rapier(&world_from_object);
+    let com = world.object_com(object);
+    // Top of the object.
+    let down = Ray::new(
+        vec_to_rapier(&Vector3::new(com.x, com.y, com.z + 1.0)),
+        vec_to_rapier(&-Vector3::z()),
+    );
+    let (lo, hi) = world_object_z_range(world, object);
+    let top = shape
+        .cast_ray(&pose, &down, 2.0, true)
+        .map(|t| com.z + 1.0 - t as f64)
+        .unwrap_or(hi);
+    let tip_z = (table_top_z + 0.0025).max(top.min(hi) - PAD_LENGTH_M);
+    let heights: Vec<f64> = (0..6)
+        .map(|k| tip_z + 0.001 + (PAD_LENGTH_M - 0.002) * k as f64 / 5.0)
+        .filter(|&z| z > lo && z < hi)
+        .collect();
+    if heights.is_empty() {
+        return Err("object too flat for the finger pads".into());
+    }
+    // Candidates: closing directions every 5 deg, grasp centres on lines
+    // across the closing direction near the centre of mass. Score: the chord
+    // width plus a lever-arm penalty for grasping away from the COM.
+    let mut best: Option<(f64, f64, Vector3<f64>, f64)> = None; // (score, yaw, centre, width)
+    for step in 0..36 {
+        let yaw = step as f64 * std::f64::consts::PI / 36.0;
+        let d = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+        let e = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
+        for k in -4..=4 {
+            let shift = 0.01 * k as f64;
+            let line = Vector3::new(com.x, com.y, 0.0) + e * shift;
+            let Some((near, far)) = extent(&shape, &pose, &line, &d, &e, &heights) else {
+                continue;
+            };
+            let width = far - near;
+            // Off the COM only where no chord through it fits the gripper.
+            let fits = width <= PANDA_MAX_WIDTH_M - 0.004;
+            let score = if fits {
+                width + 2.0 * shift.abs()
+            } else {
+                1.0 + width
+            };
+            if best.as_ref().map(|b| score < b.0).unwrap_or(true) {
+                best = Some((score, yaw, line + d * (0.5 * (near + far)), width));
+            }
+        }
+    }
+    let (_, yaw, line_centre, width) = best.ok_or("no chord near the centre of mass")?;
+    let d = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+    let centre = Vector3::new(line_centre.x, line_centre.y, tip_z + TCP_TO_TIP_M);
+    if width > PANDA_MAX_WIDTH_M - 0.004 {
+        return Err(format!(
+            "narrowest chord is {width:.3} m, too wide for the gripper's {PANDA_MAX_WIDTH_M} m"
+        ));
+    }
+    // Hand z down, y along the closing direction; choose the sign of y that
+    // keeps the wrist nearer to its middle.
+    let base_from_world = world.world_from_base.inverse();
+    let candidates = [d, -d].map(|y| {
+        let z = -Vector3::z();
+        let x = y.cross(&z);
+        let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+            Matrix3::from_columns(&[x, y, z]),
+        ));
+        base_from_world * Pose::from_parts(centre.into(), r)
+    });
+    let chain = Chain::panda_arm(&world.model).map_err(|e| e.to_string())?;
+    let home_tcp = chain
+        .forward(&world.arm_state().0)
+        .map_err(|e| e.to_string())?;
+    let pick = candidates
+        .into_iter()
+        .min_by(|a, b| {
+            a.rotation
+                .angle_to(&home_tcp.rotation)
+                .total_cmp(&b.rotation.angle_to(&home_tcp.rotation))
+        })
+        .expect("two candidates");
+    Ok((
+        Grasp {
+            base_from_tcp: pick,
+            width_m: width,
+        },
+        yaw.to_degrees(),
+    ))
+}
+
+/// The object's extent along `d` on the line through `line` (and on the two
+/// lines a pad half-width to each side), over the pad's heights: offsets of
+/// the nearest and farthest surface from `line`. `None` unless the centre
+/// line hits at some height.
+fn extent(
+    shape: &rapier3d::prelude::SharedShape,
+    pose: &rapier3d::math::Pose,
+    line: &Vector3<f64>,
+    d: &Vector3<f64>,
+    e: &Vector3<f64>,
+    heights: &[f64],
+) -> Option<(f64, f64)> {
+    let (mut near, mut far, mut centre_hit) = (f64::INFINITY, f64::NEG_INFINITY, false);
+    for s in [0.0, -PAD_HALF_WIDTH_M, PAD_HALF_WIDTH_M] {
+        for &z in heights {
+            let base = Vector3::new(line.x, line.y, z) + e * s;
+            let r1 = Ray::new(vec_to_rapier(&(base - d * 0.3)), vec_to_rapier(d));
+            let r2 = Ray::new(vec_to_rapier(&(base + d * 0.3)), vec_to_rapier(&-d));
+            if let (Some(t1), Some(t2)) = (
+                shape.cast_ray(pose, &r1, 0.6, true),
+                shape.cast_ray(pose, &r2, 0.6, true),
+            ) {
+                near = near.min(t1 as f64 - 0.3);
+                far = far.max(0.3 - t2 as f64);
+                centre_hit |= s == 0.0;
+            }
+        }
+    }
+    centre_hit.then_some((near, far))
+}
+
+fn world_object_z_range(world: &SimWorld, object: usize) -> (f64, f64) {
+    let body = &world.physics.bodies[world.objects[object].body];
+    let mut lo = f64::INFINITY;
+    let mut hi = f64::NEG_INFINITY;
+    for &c in body.colliders() {
+        let aabb = world.physics.colliders[c].compute_aabb();
+        lo = lo.min(aabb.mins.z as f64);
+        hi = hi.max(aabb.maxs.z as f64);
+    }
+    (lo, hi)
+}
+
+/// Picks object `index` of the scene in a fresh world.
+pub fn pick_one(
+    scene: &Scene,
+    model: &RobotModel,
+    index: usize,
+    sim: &SimConfig,
+    motion: &MotionConfig,
+    criteria: &PickCriteria,
+) -> PickResult {
+    let o = &scene.objects[index];
+    let mut result = PickResult {
+        name: o.def.name.clone(),
+        category: o.def.category.as_str().to_owned(),
+        lifted_m: 0.0,
+        held: false,
+        grasp_width_m: 0.0,
+        grasp_yaw_deg: 0.0,
+        slip_m: 0.0,
+        finger_force_n: [0.0; 2],
+        sim_time_s: 0.0,
+        failure: None,
+    };
+    let world = match SimWorld::new(scene, model.clone(), sim.clone()) {
+        Ok(w) => w,
+        Err(e) => {
+            result.failure = Some(e.to_string());
+            return result;
+        }
+    };
+    let chain = match Chain::panda_arm(model) {
+        Ok(c) => c,
+        Err(e) => {
+            result.failure = Some(format!("kinematics: {e}"));
+            return result;
+        }
+    };
+    let mut arm = SimArm::new(world);
+    // Let everything come to rest.
+    for _ in 0..200 {
+        arm.world.step();
+    }
+    let z0 = arm.world.object_com(index).z;
+    let planned = plan_top_down(&arm.world, index, scene.file.table.top_z);
+    let (grasp, yaw) = match planned {
+        Ok(g) => g,
+        Err(e) => {
+            result.failure = Some(format!("no grasp: {e}"));
+            return result;
+        }
+    };
+    result.grasp_width_m = grasp.width_m;
+    result.grasp_yaw_deg = yaw;
+    let mut m = Motion::new(&mut arm, &chain, motion.clone());
+    let run = (|| {
+        m.pick(&grasp)?;
+        m.lift(criteria.lift_m)?;
+        Ok::<_, crate::robot::motion::MotionError>(())
+    })();
+    if let Err(e) = run {
+        result.failure = Some(format!("motion: {e}"));
+        result.lifted_m = arm.world.object_com(index).z - z0;
+        result.sim_time_s = arm.world.time_s();
+        return result;
+    }
+    let z_hold = arm.world.object_com(index).z;
+    let tcp_hold = Motion::new(&mut arm, &chain, motion.clone())
+        .commanded_tcp()
+        .map(|p| p.translation.z)
+        .unwrap_or(0.0);
+    let mut m = Motion::new(&mut arm, &chain, motion.clone());
+    let _ = m.hold(criteria.hold_s);
+    let _ = tcp_hold;
+    let z1 = arm.world.object_com(index).z;
+    let c = arm.world.contacts(index);
+    result.lifted_m = z1 - z0;
+    result.slip_m = (z_hold - z1).max(0.0);
+    result.finger_force_n = [c.left_finger_n, c.right_finger_n];
+    result.sim_time_s = arm.world.time_s();
+    let fingers_ok = c.left_finger_n >= criteria.min_finger_force_n
+        && c.right_finger_n >= criteria.min_finger_force_n;
+    let free = c.table_n == 0.0;
+    result.held = result.lifted_m >= criteria.min_rise_m && fingers_ok && free;
+    if !result.held {
+        result.failure = Some(if !fingers_ok {
+            format!(
+                "dropped: finger contact forces {:.2} N and {:.2} N after the hold",
+                c.left_finger_n, c.right_finger_n
+            )
+        } else if !free {
+            "still touching the table after the lift".to_owned()
+        } else {
+            format!(
+                "slipped: rose only {:.3} m (needs {:.3} m)",
+                result.lifted_m, criteria.min_rise_m
+            )
+        });
+    }
+    result
+}
+
+/// Picks every object (or the named ones) of a scene, each in its own world.
+pub fn run(
+    scene: &Scene,
+    model: &RobotModel,
+    only: &[String],
+    sim: &SimConfig,
+    motion: &MotionConfig,
+    criteria: &PickCriteria,
+    threads: usize,
+) -> ScriptedReport {
+    let indices: Vec<usize> = (0..scene.objects.len())
+        .filter(|&i| only.is_empty() || only.iter().any(|n| *n == scene.objects[i].def.name))
+        .collect();
+    let mut results: Vec<Option<PickResult>> = vec![None; indices.len()];
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let slots = std::sync::Mutex::new(&mut results);
+    std::thread::scope(|s| {
+        for _ in 0..threads.max(1) {
+            s.spawn(|| loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if k >= indices.len() {
+                    break;
+                }
+                let r = pick_one(scene, model, indices[k], sim, motion, criteria);
+                slots.lock().expect("no panics while holding the lock")[k] = Some(r);
+            });
+        }
+    });
+    let objects: Vec<PickResult> = results.into_iter().flatten().collect();
+    ScriptedReport {
+        scene: scene.file.name.clone(),
+        succeeded: objects.iter().filter(|r| r.held).count(),
+        total: objects.len(),
+        objects,
+        criteria: criteria.clone(),
+    }
+}

@@ -1,0 +1,11 @@
+#![doc = include_str!("../README.md")]
+
+pub mod assets;
+pub mod cli;
+pub mod eval;
+pub mod io;
+pub mod math;
+pub mod rng;
+pub mod robot;
+pub mod scene;
+pub mod sim;
