@@ -50,6 +50,9 @@ enum Command {
         /// Worker threads (each pick runs in its own world).
         #[arg(long, default_value_t = default_threads())]
         threads: usize,
+        /// Physics and control rate.
+        #[arg(long, default_value_t = default_rate_hz())]
+        physics_hz: f64,
     },
     /// Benchmarks.
     Bench {
@@ -69,7 +72,25 @@ enum BenchWhat {
         /// Simulated seconds.
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// Physics and control rate.
+        #[arg(long, default_value_t = default_rate_hz())]
+        physics_hz: f64,
     },
+}
+
+fn default_rate_hz() -> f64 {
+    1.0 / SimConfig::default().dt_s
+}
+
+/// The simulator settings for a rate given on the command line.
+fn sim_config(physics_hz: f64) -> Result<SimConfig> {
+    if !(100.0..=10_000.0).contains(&physics_hz) {
+        bail!("--physics-hz {physics_hz}: must be between 100 and 10000");
+    }
+    Ok(SimConfig {
+        dt_s: 1.0 / physics_hz,
+        ..SimConfig::default()
+    })
 }
 
 fn default_threads() -> usize {
@@ -95,7 +116,13 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             check_output(json.as_deref())?;
             let scene = Scene::paper_objects().context("loading the embedded scene")?;
             let model = RobotModel::panda();
-            let report = scripted_picks(&scene, &model, &[], default_threads());
+            let report = scripted_picks(
+                &scene,
+                &model,
+                &[],
+                default_threads(),
+                &SimConfig::default(),
+            );
             finish(&report, json.as_deref())
         }
         Command::ScriptedPick {
@@ -105,8 +132,10 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             seed,
             urdf,
             threads,
+            physics_hz,
         } => {
             check_output(json.as_deref())?;
+            let sim = sim_config(physics_hz)?;
             if threads == 0 {
                 bail!("--threads must be at least 1");
             }
@@ -123,7 +152,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 }
             }
             let model = load_model(urdf.as_deref().or(scene.urdf.as_deref()))?;
-            let report = scripted_picks(&scene, &model, &objects, threads);
+            let report = scripted_picks(&scene, &model, &objects, threads, &sim);
             finish(&report, json.as_deref())
         }
         Command::Bench {
@@ -132,15 +161,17 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                     scene,
                     json,
                     seconds,
+                    physics_hz,
                 },
         } => {
             check_output(json.as_deref())?;
+            let sim = sim_config(physics_hz)?;
             if !(seconds > 0.0 && seconds <= 3600.0) {
                 bail!("--seconds {seconds}: must be in (0, 3600]");
             }
             let scene = load_scene(scene.as_deref(), None)?;
             let model = load_model(scene.urdf.as_deref())?;
-            let r = crate::eval::bench::physics(&scene, &model, seconds)?;
+            let r = crate::eval::bench::physics(&scene, &model, &sim, seconds)?;
             println!("{}", serde_json::to_string_pretty(&r)?);
             if let Some(p) = json {
                 crate::io::write_json(&p, &r)?;
@@ -201,13 +232,22 @@ fn scripted_picks(
     model: &RobotModel,
     only: &[String],
     threads: usize,
+    sim: &SimConfig,
 ) -> ScriptedReport {
     let start = std::time::Instant::now();
+    eprintln!(
+        "picking {} object(s) on {threads} thread(s)...",
+        if only.is_empty() {
+            scene.objects.len()
+        } else {
+            only.len()
+        }
+    );
     let r = scripted::run(
         scene,
         model,
         only,
-        &SimConfig::default(),
+        sim,
         &MotionConfig::default(),
         &PickCriteria::default(),
         threads,
@@ -221,7 +261,9 @@ fn scripted_picks(
 }
 
 fn finish(report: &ScriptedReport, json: Option<&Path>) -> Result<ExitCode> {
+    use std::io::Write;
     print_table(report);
+    let _ = std::io::stdout().flush();
     if let Some(p) = json {
         crate::io::write_json(p, report)?;
         eprintln!("wrote {}", p.display());
@@ -235,8 +277,8 @@ fn print_table(r: &ScriptedReport) {
         r.scene, r.criteria.lift_m, r.criteria.hold_s
     );
     println!(
-        "{:<16} {:<9} {:>8} {:>8} {:>8} {:>13}  {}",
-        "object", "category", "width_m", "lifted_m", "slip_m", "fingers_N", "result"
+        "{:<16} {:<9} {:>8} {:>8} {:>8} {:>13}  result",
+        "object", "category", "width_m", "lifted_m", "slip_m", "fingers_N"
     );
     for o in &r.objects {
         println!(

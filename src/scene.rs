@@ -297,7 +297,7 @@ impl Scene {
                 "placement.region_min must be below placement.region_max".into(),
             ));
         }
-        if !(p.min_gap >= 0.0) {
+        if p.min_gap.is_nan() || p.min_gap < 0.0 {
             return Err(bad(format!(
                 "placement.min_gap = {}: must not be negative",
                 p.min_gap

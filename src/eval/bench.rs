@@ -22,8 +22,12 @@ pub struct PhysicsBench {
 
 /// Steps the scene for `seconds` while the arm sweeps back and forth over
 /// the table, on one thread.
-pub fn physics(scene: &Scene, model: &RobotModel, seconds: f64) -> anyhow::Result<PhysicsBench> {
-    let cfg = SimConfig::default();
+pub fn physics(
+    scene: &Scene,
+    model: &RobotModel,
+    cfg: &SimConfig,
+    seconds: f64,
+) -> anyhow::Result<PhysicsBench> {
     let chain = Chain::panda_arm(model)?;
     let mut arm = SimArm::new(SimWorld::new(scene, model.clone(), cfg.clone())?);
     let a = PANDA_HOME.to_vec();
@@ -35,18 +39,16 @@ pub fn physics(scene: &Scene, model: &RobotModel, seconds: f64) -> anyhow::Resul
     let back = joint_move(&b, &a, &chain.limits, 0.5, cfg.dt_s);
     let steps = (seconds / cfg.dt_s).round() as usize;
     let start = std::time::Instant::now();
-    let mut k = 0usize;
     let cycle: Vec<(&Vec<f64>, &Vec<f64>)> = out
         .q
         .iter()
         .zip(&out.dq)
         .chain(back.q.iter().zip(&back.dq))
         .collect();
-    for _ in 0..steps {
+    for k in 0..steps {
         let (q, dq) = cycle[k % cycle.len()];
         arm.command_joints(q, dq)?;
         arm.tick()?;
-        k += 1;
     }
     let wall = start.elapsed().as_secs_f64();
     let sim = steps as f64 * cfg.dt_s;

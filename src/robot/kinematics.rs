@@ -274,7 +274,19 @@ impl Chain {
                     })
                     .collect();
             }
-            let (q, err) = self.solve_from(base_from_tcp, start.clone(), &rest, cfg);
+            let (mut q, mut err) = self.solve_from(base_from_tcp, start.clone(), &rest, cfg);
+            if err.0 < 10.0 * cfg.position_tolerance_m
+                && err.1 < 10.0 * cfg.orientation_tolerance_rad
+            {
+                // Close: polish without the posture pull and with little damping.
+                let polish = IkConfig {
+                    posture_gain: 0.0,
+                    damping: cfg.damping * 0.1,
+                    max_iterations: 50,
+                    ..cfg.clone()
+                };
+                (q, err) = self.solve_from(base_from_tcp, q, &rest, &polish);
+            }
             if err.0 <= cfg.position_tolerance_m && err.1 <= cfg.orientation_tolerance_rad {
                 return Ok(q);
             }
@@ -372,7 +384,15 @@ impl Default for IkConfig {
 }
 
 /// The Panda's usual ready posture.
-pub const PANDA_HOME: [f64; 7] = [0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398];
+pub const PANDA_HOME: [f64; 7] = [
+    0.0,
+    -std::f64::consts::FRAC_PI_4,
+    0.0,
+    -3.0 * std::f64::consts::FRAC_PI_4,
+    0.0,
+    std::f64::consts::FRAC_PI_2,
+    std::f64::consts::FRAC_PI_4,
+];
 
 /// Forward kinematics by Craig's modified DH parameters, for checking the URDF
 /// chain against Franka's published table. Returns `base_from_flange`.

@@ -208,13 +208,23 @@ impl RobotModel {
     }
 }
 
-/// urdf-rs reports XML errors without a position for some inputs; where its
-/// message names a tag or attribute, point at the first line that holds it.
+/// urdf-rs reports XML errors without a position for some inputs: point at
+/// the line where we can (a non-numeric value, a truncated file, or the
+/// first line holding a token the message names).
 fn locate_xml_error(text: &str, message: &str) -> String {
     if message.contains("line") {
         return message.to_owned();
     }
-    for token in message.split(|c: char| c == '`' || c == '"' || c == '\'') {
+    if let Some(at) = first_non_numeric_attribute(text) {
+        return format!("{message}: {at}");
+    }
+    if message.contains("No elements") || message.contains("EOF") || message.contains("eof") {
+        return format!(
+            "{message} (the XML is incomplete: it ends at line {})",
+            text.lines().count()
+        );
+    }
+    for token in message.split(['`', '"', '\'']) {
         let token = token.trim();
         if token.len() < 3 || token.contains(' ') {
             continue;
@@ -224,6 +234,53 @@ fn locate_xml_error(text: &str, message: &str) -> String {
         }
     }
     message.to_owned()
+}
+
+/// The first attribute that URDF defines as numeric but whose value is not.
+fn first_non_numeric_attribute(text: &str) -> Option<String> {
+    const NUMERIC: &[&str] = &[
+        "value",
+        "xyz",
+        "rpy",
+        "lower",
+        "upper",
+        "effort",
+        "velocity",
+        "radius",
+        "length",
+        "size",
+        "scale",
+        "ixx",
+        "ixy",
+        "ixz",
+        "iyy",
+        "iyz",
+        "izz",
+        "multiplier",
+        "offset",
+        "damping",
+        "friction",
+        "rgba",
+    ];
+    for (n, line) in text.lines().enumerate() {
+        for attr in NUMERIC {
+            let key = format!(" {attr}=\"");
+            let mut rest = line;
+            while let Some(i) = rest.find(&key) {
+                let v = &rest[i + key.len()..];
+                let Some(end) = v.find('"') else { break };
+                let value = &v[..end];
+                if value.split_whitespace().any(|t| t.parse::<f64>().is_err()) {
+                    return Some(format!(
+                        "line {}: attribute `{attr}` = \"{value}\" is not a number",
+                        n + 1
+                    ));
+                }
+                rest = &v[end..];
+            }
+        }
+    }
+    None
 }
 
 fn build(
@@ -350,7 +407,8 @@ fn build(
             }
         }
         let axis = Vector3::from(j.axis.xyz.0);
-        if kind != JointKind::Fixed && !(axis.norm() > 1e-9) {
+        let degenerate = axis.norm() <= 1e-9 || axis.iter().any(|v| !v.is_finite());
+        if kind != JointKind::Fixed && degenerate {
             return Err(err("axis must be a non-zero vector".into()));
         }
         let mimic = match &j.mimic {
@@ -451,7 +509,7 @@ fn build(
         warnings: Vec::new(),
         source: path.to_owned(),
     };
-    fill_missing_geometry(&mut model, &mut warnings);
+    fill_missing_geometry(&mut model, &warnings);
     model.warnings = warnings;
     Ok(model)
 }
@@ -646,7 +704,7 @@ fn parse_obj(text: &str) -> Option<Vec<Point3<f64>>> {
 
 /// Links with mass but no collision geometry (their meshes were missing) get
 /// a capsule from the link origin towards their children, or a small sphere.
-fn fill_missing_geometry(model: &mut RobotModel, warnings: &mut Vec<String>) {
+fn fill_missing_geometry(model: &mut RobotModel, warnings: &[String]) {
     let missing: Vec<usize> = (0..model.links.len())
         .filter(|&l| model.links[l].collision.is_empty())
         .filter(|&l| {

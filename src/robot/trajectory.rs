@@ -51,8 +51,8 @@ impl Path {
             return (self.points[0].clone(), vec![0.0; self.points[0].len()]);
         }
         let segs = (n - 1) as f64;
-        let x = (s.clamp(0.0, 1.0) * segs).min(segs - 1e-12);
-        let k = x.floor() as usize;
+        let x = s.clamp(0.0, 1.0) * segs;
+        let k = (x.floor() as usize).min(n - 2);
         let u = x - k as f64;
         let p = |i: isize| &self.points[i.clamp(0, n as isize - 1) as usize];
         let (p0, p1, p2, p3) = (
@@ -221,9 +221,9 @@ mod tests {
     fn check_limits(traj: &Trajectory, limits: &JointLimits) {
         let dt = traj.dt;
         for (k, w) in traj.q.windows(3).enumerate() {
-            for j in 0..w[0].len() {
-                let v = (w[2][j] - w[0][j]) / (2.0 * dt);
-                let a = (w[2][j] - 2.0 * w[1][j] + w[0][j]) / (dt * dt);
+            for (j, ((a0, a1), a2)) in w[0].iter().zip(&w[1]).zip(&w[2]).enumerate() {
+                let v = (a2 - a0) / (2.0 * dt);
+                let a = (a2 - 2.0 * a1 + a0) / (dt * dt);
                 assert!(
                     v.abs() <= limits.max_velocity[j] * 1.01,
                     "step {k} joint {j} v {v}"

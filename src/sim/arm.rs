@@ -6,11 +6,14 @@ use crate::robot::driver::{check_command, ArmDriver, ArmState, DriverError, Grip
 
 /// Steps the world once per control period (the control and physics rates
 /// are the same).
+/// A read-only look at the world after each step.
+pub type Observer = Box<dyn FnMut(&SimWorld)>;
+
 pub struct SimArm {
     pub world: SimWorld,
     /// Called after every physics step with the world (for recording
     /// trajectories and logging); it cannot change the world.
-    pub observer: Option<Box<dyn FnMut(&SimWorld)>>,
+    pub observer: Option<Observer>,
 }
 
 impl SimArm {

@@ -45,7 +45,7 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
-            dt_s: 0.001,
+            dt_s: 0.002,
             solver_iterations: 4,
             gravity_mps2: 9.81,
             arm_stiffness: 2.0e5,
@@ -365,7 +365,7 @@ impl SimWorld {
         for f in &self.robot.finger_bodies {
             self.physics.bodies[f.body].reset_forces(false);
         }
-        let mut position = |target_m: &mut f64, goal_m: f64, speed_mps: f64, max_force: f64| {
+        let position = |target_m: &mut f64, goal_m: f64, speed_mps: f64, max_force: f64| {
             let stepm = speed_mps * dt;
             *target_m += (goal_m - *target_m).clamp(-stepm, stepm);
             let moving = (goal_m - *target_m).abs() > 1e-9;

@@ -1,0 +1,43 @@
+//! The module rules of ARCHITECTURE.md, checked on the source: motion and
+//! kinematics never reach into the simulator or read ground truth.
+
+use std::path::Path;
+
+fn sources(dir: &Path, out: &mut Vec<(String, String)>) {
+    for e in std::fs::read_dir(dir).expect("source dir") {
+        let p = e.expect("entry").path();
+        if p.is_dir() {
+            sources(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push((
+                p.display().to_string(),
+                std::fs::read_to_string(&p).expect("read"),
+            ));
+        }
+    }
+}
+
+#[test]
+fn robot_code_does_not_depend_on_the_simulator_or_evaluation() {
+    let mut files = Vec::new();
+    sources(Path::new("src/robot"), &mut files);
+    assert!(files.len() >= 5);
+    for (path, text) in files {
+        for (n, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or("");
+            for banned in [
+                "crate::sim",
+                "crate::eval",
+                "rapier3d",
+                "truth",
+                "crate::scene",
+            ] {
+                assert!(
+                    !code.contains(banned),
+                    "{path}:{}: uses `{banned}`: {line}",
+                    n + 1
+                );
+            }
+        }
+    }
+}
