@@ -122,7 +122,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 &[],
                 default_threads(),
                 &SimConfig::default(),
-            );
+            )?;
             finish(&report, json.as_deref())
         }
         Command::ScriptedPick {
@@ -152,7 +152,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 }
             }
             let model = load_model(urdf.as_deref().or(scene.urdf.as_deref()))?;
-            let report = scripted_picks(&scene, &model, &objects, threads, &sim);
+            let report = scripted_picks(&scene, &model, &objects, threads, &sim)?;
             finish(&report, json.as_deref())
         }
         Command::Bench {
@@ -233,7 +233,11 @@ fn scripted_picks(
     only: &[String],
     threads: usize,
     sim: &SimConfig,
-) -> ScriptedReport {
+) -> Result<ScriptedReport> {
+    // Build the world once up front, so a bad robot or object fails here
+    // with its reason rather than as twelve failed picks.
+    crate::sim::SimWorld::new(scene, model.clone(), sim.clone())
+        .with_context(|| format!("building the world of scene `{}`", scene.file.name))?;
     let start = std::time::Instant::now();
     eprintln!(
         "picking {} object(s) on {threads} thread(s)...",
@@ -253,11 +257,11 @@ fn scripted_picks(
         threads,
     );
     eprintln!(
-        "{} picks in {:.1} s",
+        "({} picks took {:.1} s of wall time)",
         r.total,
         start.elapsed().as_secs_f64()
     );
-    r
+    Ok(r)
 }
 
 fn finish(report: &ScriptedReport, json: Option<&Path>) -> Result<ExitCode> {

@@ -150,6 +150,12 @@ fn malformed_scene_and_object_files_name_the_file_and_field() {
         &["scripted-pick", "--scene", s.to_str().expect("utf8")],
         &["s.toml", "mug", "apple", "overlaps"],
     );
+    // A home posture outside the joint limits fails before any pick.
+    std::fs::write(&s, "name = 'x'\n[robot]\nhome = [0, 0, 0, 0, 0, 0, 0]\n").expect("write");
+    fails_with(
+        &["scripted-pick", "--scene", s.to_str().expect("utf8")],
+        &["home position", "panda_joint4"],
+    );
     // A user object folder with a broken file.
     let objs = d.join("objs");
     std::fs::create_dir_all(&objs).expect("dir");
