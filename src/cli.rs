@@ -54,6 +54,24 @@ enum Command {
         #[arg(long, default_value_t = default_rate_hz())]
         physics_hz: f64,
     },
+    /// Renders what the cameras see of a scene and writes the images and
+    /// their ground truth to a folder.
+    Render {
+        /// Scene file (default: the embedded scenes/paper-objects.toml).
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Head rig config (default: the embedded assets/rig/headset.toml).
+        #[arg(long)]
+        rig: Option<PathBuf>,
+        /// The object the simulated user looks at (default: the scene's first).
+        #[arg(long)]
+        gaze_at: Option<String>,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -75,6 +93,15 @@ enum BenchWhat {
         /// Physics and control rate.
         #[arg(long, default_value_t = default_rate_hz())]
         physics_hz: f64,
+    },
+    /// Time per RGB-D frame (render, readback and depth model).
+    Render {
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long, default_value_t = 20)]
+        frames: usize,
     },
 }
 
@@ -154,6 +181,60 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             let model = load_model(urdf.as_deref().or(scene.urdf.as_deref()))?;
             let report = scripted_picks(&scene, &model, &objects, threads, &sim)?;
             finish(&report, json.as_deref())
+        }
+        Command::Render {
+            scene,
+            out,
+            seed,
+            rig,
+            gaze_at,
+        } => {
+            let scene = load_scene(scene.as_deref(), seed)?;
+            let rig = match rig {
+                Some(p) => crate::render::rig::Rig::load(&p)?,
+                None => crate::render::rig::Rig::default_rig()?,
+            };
+            if let Some(g) = &gaze_at {
+                if scene.object(g).is_none() {
+                    bail!("--gaze-at: `{g}` is not in scene `{}`", scene.file.name);
+                }
+            }
+            let model = load_model(scene.urdf.as_deref())?;
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("{}: cannot create the folder", out.display()))?;
+            let written = crate::eval::render_files::write(
+                &scene,
+                model,
+                &rig,
+                gaze_at.as_deref(),
+                &out,
+                seed.unwrap_or(scene.file.placement.seed),
+            )?;
+            for f in written {
+                println!("{}", f.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Render {
+                    scene,
+                    json,
+                    frames,
+                },
+        } => {
+            check_output(json.as_deref())?;
+            if frames == 0 || frames > 10_000 {
+                bail!("--frames {frames}: must be between 1 and 10000");
+            }
+            let scene = load_scene(scene.as_deref(), None)?;
+            let model = load_model(scene.urdf.as_deref())?;
+            let r = crate::eval::bench::render(&scene, model, frames)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
+            if let Some(p) = json {
+                crate::io::write_json(&p, &r)?;
+            }
+            Ok(ExitCode::SUCCESS)
         }
         Command::Bench {
             what:

@@ -5,6 +5,7 @@ pub mod cli;
 pub mod eval;
 pub mod io;
 pub mod math;
+pub mod render;
 pub mod rng;
 pub mod robot;
 pub mod scene;

@@ -147,7 +147,7 @@ fn default_head() -> PoseDef {
     // Seated across the table from the robot, looking down at it.
     PoseDef {
         xyz: [1.15, 0.0, 0.45],
-        rpy_deg: [0.0, 35.0, 180.0],
+        rpy_deg: [0.0, 20.0, 180.0],
     }
 }
 

@@ -201,3 +201,67 @@ fn bad_flags_and_outputs_fail_before_running() {
     fails_with(&["scripted-pick", "--bogus"], &["--bogus"]);
     assert!(Path::new(env!("CARGO_BIN_EXE_gazegrasp")).exists());
 }
+
+#[test]
+fn render_writes_images_and_truth() {
+    let d = tmp("render");
+    let (code, stdout, err) = gazegrasp(&[
+        "render",
+        "--out",
+        d.to_str().expect("utf8"),
+        "--gaze-at",
+        "apple",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    for f in [
+        "color.png",
+        "depth.png",
+        "depth_vis.png",
+        "ids.png",
+        "scene.png",
+        "truth.json",
+        "eye_left_nasal.png",
+        "eye_right_temporal.png",
+    ] {
+        assert!(d.join(f).is_file(), "{f} missing; printed {stdout}");
+    }
+    let depth = image::open(d.join("depth.png")).expect("png");
+    assert!(
+        matches!(depth, image::DynamicImage::ImageLuma16(_)),
+        "depth must be 16-bit"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("truth.json")).expect("truth"))
+            .expect("json");
+    assert_eq!(v["gaze_target_object"], "apple");
+    assert_eq!(v["eyes"].as_array().map(|e| e.len()), Some(2));
+    assert_eq!(v["hand_camera"]["intrinsics"]["fx"], 612.4);
+    fails_with(
+        &[
+            "render",
+            "--out",
+            d.to_str().expect("utf8"),
+            "--gaze-at",
+            "unicorn",
+        ],
+        &["unicorn"],
+    );
+}
+
+#[test]
+fn a_missing_gpu_adapter_is_a_clear_error() {
+    let d = tmp("noadapter");
+    let out = Command::new(env!("CARGO_BIN_EXE_gazegrasp"))
+        .args(["render", "--out", d.to_str().expect("utf8")])
+        .env("WGPU_BACKEND", "metal")
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("no GPU adapter")
+            && err.contains("mesa-vulkan-drivers")
+            && !err.contains("panicked"),
+        "{err}"
+    );
+}

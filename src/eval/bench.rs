@@ -63,3 +63,99 @@ pub fn physics(
         threads: 1,
     })
 }
+
+#[derive(Debug, Serialize)]
+pub struct RenderBench {
+    pub scene: String,
+    pub adapter: String,
+    pub width: u32,
+    pub height: u32,
+    pub triangles: usize,
+    pub frames: usize,
+    /// Colour + depth render, readback and the D435i depth model, per frame.
+    pub rgbd_ms: f64,
+    /// The render and readback alone.
+    pub render_ms: f64,
+    pub depth_model_ms: f64,
+    /// One 400x400 near-eye IR image (2x2 samples a pixel, noise), and at
+    /// 192x192, including readback.
+    pub near_eye_ms: f64,
+    pub near_eye_192_ms: f64,
+    /// The same at one sample a pixel.
+    pub near_eye_1spp_ms: f64,
+}
+
+/// Renders the hand camera's RGB-D `frames` times (after one warm-up).
+pub fn render(scene: &Scene, model: RobotModel, frames: usize) -> anyhow::Result<RenderBench> {
+    use crate::render::depth_model::DepthModel;
+    use crate::render::scene::{hand_camera, light, SceneMeshes};
+    let world = SimWorld::new(scene, model, SimConfig::default())?;
+    let mut r = crate::render::Renderer::new()?;
+    let meshes = SceneMeshes::new(scene, &world);
+    let inst = meshes.instances(&world);
+    let cam = hand_camera(&world);
+    let l = light(scene);
+    let dm = DepthModel::default();
+    let mut rng = crate::rng::Rng::new(0);
+    r.render(&cam, &inst, &l)?;
+    let (mut t_render, mut t_depth) = (0.0, 0.0);
+    let k = cam.intrinsics;
+    for _ in 0..frames {
+        let t0 = std::time::Instant::now();
+        let f = r.render(&cam, &inst, &l)?;
+        let t1 = std::time::Instant::now();
+        let d = dm.apply(
+            &f.depth_m,
+            k.width as usize,
+            k.height as usize,
+            k.fx,
+            k.cx,
+            &f.ids,
+            |_| Default::default(),
+            &mut rng,
+        );
+        std::hint::black_box(d);
+        t_render += (t1 - t0).as_secs_f64();
+        t_depth += t1.elapsed().as_secs_f64();
+    }
+    let n = frames as f64;
+    let rig = crate::render::rig::Rig::default_rig()?;
+    let (side, centre, cams) = &rig.eyes[0];
+    let eye = crate::render::eye::EyeState::looking_at(
+        Default::default(),
+        *centre,
+        *side,
+        &nalgebra::Point3::new(0.6, 0.0, -0.1),
+    );
+    let mut time_eye = |size: u32, samples: u32| -> anyhow::Result<f64> {
+        let mut cam = cams[0].1.clone();
+        cam.intrinsics = crate::render::Intrinsics::from_hfov(size, size, 38.0);
+        let s = crate::render::near_eye::NearEyeSettings {
+            samples,
+            ..Default::default()
+        };
+        r.render_near_eye(&cam, &eye, &s)?;
+        let t0 = std::time::Instant::now();
+        for _ in 0..frames {
+            std::hint::black_box(r.render_near_eye(&cam, &eye, &s)?);
+        }
+        Ok(t0.elapsed().as_secs_f64() / n * 1e3)
+    };
+    let near_eye_ms = time_eye(400, 2)?;
+    let near_eye_192_ms = time_eye(192, 2)?;
+    let near_eye_1spp_ms = time_eye(400, 1)?;
+    Ok(RenderBench {
+        near_eye_ms,
+        near_eye_192_ms,
+        near_eye_1spp_ms,
+        scene: scene.file.name.clone(),
+        adapter: format!("{} ({})", r.adapter_name, r.backend),
+        width: k.width,
+        height: k.height,
+        triangles: inst.iter().map(|i| i.mesh.triangles.len()).sum(),
+        frames,
+        rgbd_ms: (t_render + t_depth) / n * 1e3,
+        render_ms: t_render / n * 1e3,
+        depth_model_ms: t_depth / n * 1e3,
+    })
+}

@@ -3,4 +3,5 @@
 //! perception or control path may depend on this module.
 
 pub mod bench;
+pub mod render_files;
 pub mod scripted;

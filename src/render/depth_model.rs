@@ -1,0 +1,195 @@
+//! The D435i's depth as users see it, made from a noise-free depth image
+//! aligned to colour: error growing as Z^2 (RMS = Z^2 * subpixel / (f * B)),
+//! no depth where the right imager cannot see the point (occlusion shadows
+//! left of foreground edges, and the band along the left edge), holes at
+//! depth discontinuities, nothing below the minimum range or beyond the
+//! maximum, and nothing on transparent or very dark surfaces.
+
+use crate::assets::Material;
+use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DepthModel {
+    /// Stereo baseline between the two IR imagers.
+    pub baseline_m: f64,
+    /// Sub-pixel disparity accuracy (0.05-0.1; 0.08 typical).
+    pub subpixel: f64,
+    /// Focal length of the depth imagers in their pixels (848 px wide, 87 deg).
+    pub depth_focal_px: f64,
+    /// Horizontal field of view of the depth imagers.
+    pub depth_hfov_deg: f64,
+    pub min_depth_m: f64,
+    pub max_depth_m: f64,
+    /// Relative depth jump between neighbours that counts as a discontinuity.
+    pub edge_jump: f64,
+    /// Share of discontinuity pixels that lose their depth.
+    pub edge_dropout: f64,
+}
+
+impl Default for DepthModel {
+    fn default() -> Self {
+        DepthModel {
+            baseline_m: 0.05,
+            subpixel: 0.08,
+            depth_focal_px: 0.5 * 848.0 / (0.5 * 87f64.to_radians()).tan(),
+            depth_hfov_deg: 87.0,
+            min_depth_m: 0.15,
+            max_depth_m: 6.0,
+            edge_jump: 0.03,
+            edge_dropout: 0.6,
+        }
+    }
+}
+
+impl DepthModel {
+    /// RMS depth error at distance `z_m`.
+    pub fn rms_m(&self, z_m: f64) -> f64 {
+        z_m * z_m * self.subpixel / (self.depth_focal_px * self.baseline_m)
+    }
+
+    /// Applies the artefacts to `depth_m` (row-major, 0 = no depth) seen with
+    /// colour focal length `fx` and principal point `cx`; `material_of` gives
+    /// each pixel's material from its instance id. Returns millimetres.
+    #[allow(clippy::too_many_arguments)]
+    pub fn apply(
+        &self,
+        depth_m: &[f32],
+        width: usize,
+        height: usize,
+        fx: f64,
+        cx: f64,
+        ids: &[u32],
+        material_of: impl Fn(u32) -> Material,
+        rng: &mut Rng,
+    ) -> Vec<u16> {
+        let n = width * height;
+        let mut z: Vec<f64> = depth_m.iter().map(|&d| d as f64).collect();
+        // Materials the projector pattern does not come back from.
+        for i in 0..n {
+            if matches!(material_of(ids[i]), Material::Transparent | Material::Dark) {
+                z[i] = 0.0;
+            }
+        }
+        let valid = |v: f64| v > 0.0;
+        let mut out = z.clone();
+        let tan_half = (0.5 * self.depth_hfov_deg.to_radians()).tan();
+        for y in 0..height {
+            let row = &z[y * width..(y + 1) * width];
+            // Right-imager visibility: pixel u appears at u - d(u) there, with
+            // d = fx * B / Z in colour pixels. A nearer point to its right
+            // landing at or left of it hides it (scan right to left).
+            let mut min_right = f64::INFINITY;
+            for u in (0..width).rev() {
+                let o = &mut out[y * width + u];
+                let zu = row[u];
+                if !valid(zu) {
+                    continue;
+                }
+                let d = fx * self.baseline_m / zu;
+                let x_right = u as f64 - d;
+                let hidden = min_right < x_right - 0.5;
+                // Outside the right imager's field of view (the left band).
+                let x_cam = (u as f64 - cx) / fx * zu - self.baseline_m;
+                let outside = x_cam / zu < -tan_half;
+                if hidden || outside {
+                    *o = 0.0;
+                }
+                min_right = min_right.min(x_right);
+            }
+        }
+        // Holes at discontinuities (stereo matching fails on mixed windows).
+        for y in 0..height {
+            for x in 0..width {
+                let i = y * width + x;
+                let zi = z[i];
+                if !valid(zi) {
+                    continue;
+                }
+                let mut jump = false;
+                for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= width as i64 || ny >= height as i64 {
+                        continue;
+                    }
+                    let zn = z[ny as usize * width + nx as usize];
+                    if !valid(zn) || (zn - zi).abs() > self.edge_jump * zi {
+                        jump = true;
+                    }
+                }
+                if jump && rng.f64() < self.edge_dropout {
+                    out[i] = 0.0;
+                }
+            }
+        }
+        out.iter()
+            .map(|&zi| {
+                if !(zi >= self.min_depth_m && zi <= self.max_depth_m) {
+                    return 0;
+                }
+                let noisy = zi + rng.normal() * self.rms_m(zi);
+                (noisy * 1000.0).round().clamp(0.0, u16::MAX as f64) as u16
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rms_matches_the_published_figure() {
+        // About 0.94 mm at 0.5 m for 848 px (Intel's formula).
+        let m = DepthModel::default();
+        assert!((m.rms_m(0.5) - 0.00094).abs() < 0.0001, "{}", m.rms_m(0.5));
+        assert!((m.rms_m(1.0) / m.rms_m(0.5) - 4.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn occlusion_shadow_falls_left_of_a_near_object_and_range_limits_apply() {
+        let (w, h) = (200, 4);
+        let mut z = vec![1.0f32; w * h];
+        for y in 0..h {
+            for x in 100..140 {
+                z[y * w + x] = 0.5;
+            }
+            z[y * w + 10] = 0.1; // too near
+        }
+        let ids = vec![1u32; w * h];
+        let m = DepthModel {
+            edge_dropout: 0.0,
+            ..DepthModel::default()
+        };
+        let out = m.apply(
+            &z,
+            w,
+            h,
+            600.0,
+            100.0,
+            &ids,
+            |_| Material::Matte,
+            &mut Rng::new(1),
+        );
+        // Disparity 600*0.05/0.5 = 60 px for the box, 30 px for the wall:
+        // the wall is hidden for 30 px left of the box.
+        let row = &out[0..w];
+        assert!(row[75..100].iter().all(|&v| v == 0), "{:?}", &row[60..105]);
+        assert!(row[60..68].iter().all(|&v| v > 900));
+        assert!(row[100..140].iter().all(|&v| (480..520).contains(&v)));
+        assert_eq!(row[10], 0);
+        // Dark objects have no depth.
+        let out = m.apply(
+            &z,
+            w,
+            h,
+            600.0,
+            100.0,
+            &ids,
+            |_| Material::Dark,
+            &mut Rng::new(1),
+        );
+        assert!(out.iter().all(|&v| v == 0));
+    }
+}

@@ -1,0 +1,696 @@
+//! The wgpu device, pipelines and offscreen targets.
+
+use super::{Camera, Light};
+use crate::assets::mesh::TriMesh;
+use crate::assets::Material;
+use crate::math::Pose;
+use bytemuck::{Pod, Zeroable};
+use nalgebra::{Matrix4, Point3, Vector3};
+use std::sync::Arc;
+
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RenderError {
+    #[error(
+        "no GPU adapter found ({0}); on a headless Linux machine install Mesa's Vulkan drivers \
+         (Debian/Ubuntu: `apt-get install mesa-vulkan-drivers`) for the lavapipe CPU adapter"
+    )]
+    NoAdapter(String),
+    #[error("the GPU device could not be created: {0}")]
+    Device(String),
+    #[error("reading the frame back failed: {0}")]
+    Readback(String),
+    #[error("camera {what}: {why}")]
+    Camera { what: String, why: String },
+}
+
+/// One mesh placed in the world.
+#[derive(Clone, Debug)]
+pub struct Instance {
+    pub mesh: Arc<TriMesh>,
+    pub world_from_mesh: Pose,
+    /// Linear RGB albedo.
+    pub color: [f32; 3],
+    /// Written to the id image; 0 is reserved for "nothing".
+    pub id: u32,
+    pub material: Material,
+    /// Seeds the procedural texture.
+    pub texture_seed: u32,
+}
+
+/// A rendered frame, row-major from the top-left pixel.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    pub width: u32,
+    pub height: u32,
+    /// RGBA8, sRGB-encoded.
+    pub color: Vec<u8>,
+    /// Noise-free depth along the optical axis (m); 0 where nothing was hit.
+    pub depth_m: Vec<f32>,
+    /// Instance id per pixel; 0 where nothing was hit.
+    pub ids: Vec<u32>,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Vertex {
+    position: [f32; 3],
+    normal: [f32; 3],
+    color: [f32; 3],
+    tag: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct FrameUniform {
+    clip_from_world: [[f32; 4]; 4],
+    light_clip_from_world: [[f32; 4]; 4],
+    camera_pos: [f32; 4],
+    camera_forward: [f32; 4],
+    light_dir: [f32; 4],
+    params: [f32; 4],
+}
+
+const COLOR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+const DEPTH_M_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Float;
+const ID_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
+const ZBUF_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
+const SHADOW_SIZE: u32 = 1024;
+
+struct Targets {
+    width: u32,
+    height: u32,
+    color: wgpu::Texture,
+    depth_m: wgpu::Texture,
+    ids: wgpu::Texture,
+    zbuf: wgpu::Texture,
+    readback: wgpu::Buffer,
+    padded_row: u32,
+}
+
+/// The offscreen renderer. Create once; render many frames.
+pub struct Renderer {
+    /// The first validation error the device reported outside a scope.
+    errors: std::sync::Arc<std::sync::Mutex<Option<String>>>,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pipeline: wgpu::RenderPipeline,
+    shadow_pipeline: wgpu::RenderPipeline,
+    bind_layout: wgpu::BindGroupLayout,
+    shadow_layout: wgpu::BindGroupLayout,
+    uniform: wgpu::Buffer,
+    shadow: wgpu::Texture,
+    sampler: wgpu::Sampler,
+    vertices: Option<(wgpu::Buffer, u64)>,
+    targets: Option<Targets>,
+    pub(super) eye_pipeline: Option<super::near_eye::EyePipeline>,
+    pub adapter_name: String,
+    pub backend: String,
+}
+
+fn to_cols(m: &Matrix4<f64>) -> [[f32; 4]; 4] {
+    let mut out = [[0.0f32; 4]; 4];
+    for (c, col) in out.iter_mut().enumerate() {
+        for (r, v) in col.iter_mut().enumerate() {
+            *v = m[(r, c)] as f32;
+        }
+    }
+    out
+}
+
+impl Renderer {
+    /// Opens the default adapter (or the one `WGPU_BACKEND`/`WGPU_ADAPTER_NAME` pick).
+    pub fn new() -> Result<Self, RenderError> {
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            force_fallback_adapter: false,
+            compatible_surface: None,
+            apply_limit_buckets: false,
+        }))
+        .map_err(|e| RenderError::NoAdapter(e.to_string()))?;
+        let info = adapter.get_info();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("gazegrasp"),
+            required_features: wgpu::Features::empty(),
+            required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| RenderError::Device(e.to_string()))?;
+
+        // Validation errors become our errors, not panics.
+        let errors: std::sync::Arc<std::sync::Mutex<Option<String>>> = Default::default();
+        let sink = errors.clone();
+        device.on_uncaptured_error(std::sync::Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut slot) = sink.lock() {
+                slot.get_or_insert_with(|| e.to_string());
+            }
+        }));
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("scene.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("scene.wgsl").into()),
+        });
+        let bind_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("frame"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX | wgpu::ShaderStages::FRAGMENT,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            }],
+        });
+        let shadow_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("shadow-map"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Depth,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Comparison),
+                    count: None,
+                },
+            ],
+        });
+        let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("scene"),
+            bind_group_layouts: &[Some(&bind_layout), Some(&shadow_layout)],
+            immediate_size: 0,
+        });
+        let shadow_only_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("shadow"),
+            bind_group_layouts: &[Some(&bind_layout)],
+            immediate_size: 0,
+        });
+        let attributes =
+            wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Float32x3, 3 => Uint32x3];
+        let vertex_layout = wgpu::VertexBufferLayout {
+            array_stride: std::mem::size_of::<Vertex>() as u64,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &attributes,
+        };
+        let primitive = wgpu::PrimitiveState {
+            topology: wgpu::PrimitiveTopology::TriangleList,
+            cull_mode: None,
+            ..Default::default()
+        };
+        let depth = |bias: wgpu::DepthBiasState| {
+            Some(wgpu::DepthStencilState {
+                format: ZBUF_FORMAT,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
+                stencil: wgpu::StencilState::default(),
+                bias,
+            })
+        };
+        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("scene"),
+            layout: Some(&layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_main"),
+                compilation_options: Default::default(),
+                buffers: &[Some(vertex_layout.clone())],
+            },
+            primitive,
+            depth_stencil: depth(wgpu::DepthBiasState::default()),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &module,
+                entry_point: Some("fs_main"),
+                compilation_options: Default::default(),
+                targets: &[
+                    Some(COLOR_FORMAT.into()),
+                    Some(DEPTH_M_FORMAT.into()),
+                    Some(ID_FORMAT.into()),
+                ],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let shadow_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("shadow"),
+            layout: Some(&shadow_only_layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_shadow"),
+                compilation_options: Default::default(),
+                buffers: &[Some(vertex_layout)],
+            },
+            primitive,
+            depth_stencil: depth(wgpu::DepthBiasState {
+                constant: 2,
+                slope_scale: 2.0,
+                clamp: 0.0,
+            }),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: None,
+            multiview_mask: None,
+            cache: None,
+        });
+        let uniform = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("frame"),
+            size: std::mem::size_of::<FrameUniform>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let shadow = device.create_texture(&wgpu::TextureDescriptor {
+            label: Some("shadow"),
+            size: wgpu::Extent3d {
+                width: SHADOW_SIZE,
+                height: SHADOW_SIZE,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: ZBUF_FORMAT,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        });
+        let sampler = device.create_sampler(&wgpu::SamplerDescriptor {
+            label: Some("shadow"),
+            compare: Some(wgpu::CompareFunction::LessEqual),
+            mag_filter: wgpu::FilterMode::Linear,
+            min_filter: wgpu::FilterMode::Linear,
+            ..Default::default()
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(RenderError::Device(format!(
+                "the {:?} adapter `{}` cannot run the scene pipeline: {e}",
+                info.backend, info.name
+            )));
+        }
+        Ok(Renderer {
+            errors,
+            device,
+            queue,
+            pipeline,
+            shadow_pipeline,
+            bind_layout,
+            shadow_layout,
+            uniform,
+            shadow,
+            sampler,
+            vertices: None,
+            targets: None,
+            eye_pipeline: None,
+            adapter_name: info.name,
+            backend: format!("{:?}", info.backend),
+        })
+    }
+
+    /// Runs `f` inside a validation error scope.
+    pub(super) fn checked<T>(&self, f: impl FnOnce(&wgpu::Device) -> T) -> Result<T, RenderError> {
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f(&self.device);
+        match pollster::block_on(scope.pop()) {
+            Some(e) => Err(RenderError::Device(e.to_string())),
+            None => Ok(out),
+        }
+    }
+
+    /// Fails if the device reported an error since the last check.
+    pub(super) fn take_error(&self) -> Result<(), RenderError> {
+        match self.errors.lock().ok().and_then(|mut e| e.take()) {
+            Some(e) => Err(RenderError::Device(e)),
+            None => Ok(()),
+        }
+    }
+
+    pub(super) fn device(&self) -> &wgpu::Device {
+        &self.device
+    }
+
+    pub(super) fn queue(&self) -> &wgpu::Queue {
+        &self.queue
+    }
+
+    fn targets(&mut self, width: u32, height: u32) -> &Targets {
+        let stale = self
+            .targets
+            .as_ref()
+            .map(|t| t.width != width || t.height != height)
+            .unwrap_or(true);
+        if stale {
+            let tex = |label, format, usage| {
+                self.device.create_texture(&wgpu::TextureDescriptor {
+                    label: Some(label),
+                    size: wgpu::Extent3d {
+                        width,
+                        height,
+                        depth_or_array_layers: 1,
+                    },
+                    mip_level_count: 1,
+                    sample_count: 1,
+                    dimension: wgpu::TextureDimension::D2,
+                    format,
+                    usage,
+                    view_formats: &[],
+                })
+            };
+            let out = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
+            // All three outputs are 4 bytes a pixel; rows padded to 256 bytes.
+            let padded_row = (width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
+                * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+            self.targets = Some(Targets {
+                width,
+                height,
+                color: tex("color", COLOR_FORMAT, out),
+                depth_m: tex("depth_m", DEPTH_M_FORMAT, out),
+                ids: tex("ids", ID_FORMAT, out),
+                zbuf: tex("zbuf", ZBUF_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT),
+                readback: self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("readback"),
+                    size: 3 * padded_row as u64 * height as u64,
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+                padded_row,
+            });
+        }
+        self.targets.as_ref().expect("just made")
+    }
+
+    /// Renders the instances seen by `camera`.
+    pub fn render(
+        &mut self,
+        camera: &Camera,
+        instances: &[Instance],
+        light: &Light,
+    ) -> Result<Frame, RenderError> {
+        let k = camera.intrinsics;
+        if k.width == 0 || k.height == 0 || k.width > 8192 || k.height > 8192 {
+            return Err(RenderError::Camera {
+                what: format!("{}x{}", k.width, k.height),
+                why: "size must be between 1 and 8192 pixels".into(),
+            });
+        }
+        // Vertices in the world, one buffer, one draw.
+        let mut verts: Vec<Vertex> = Vec::new();
+        let (mut lo, mut hi) = (
+            Point3::new(f64::MAX, f64::MAX, f64::MAX),
+            Point3::new(f64::MIN, f64::MIN, f64::MIN),
+        );
+        for inst in instances {
+            let m = &inst.mesh;
+            let material = match inst.material {
+                Material::Matte => 0,
+                Material::Glossy => 1,
+                Material::Dark => 2,
+                Material::Transparent => 3,
+            };
+            let world: Vec<Point3<f64>> = m
+                .positions
+                .iter()
+                .map(|p| inst.world_from_mesh * p)
+                .collect();
+            for p in &world {
+                lo = lo.inf(p);
+                hi = hi.sup(p);
+            }
+            for t in &m.triangles {
+                for &i in t {
+                    let p = world[i as usize];
+                    let n = inst.world_from_mesh.rotation * m.normals[i as usize];
+                    verts.push(Vertex {
+                        position: [p.x as f32, p.y as f32, p.z as f32],
+                        normal: [n.x as f32, n.y as f32, n.z as f32],
+                        color: inst.color,
+                        tag: [inst.id, material, inst.texture_seed],
+                    });
+                }
+            }
+        }
+        self.targets(k.width, k.height);
+        let bytes: &[u8] = bytemuck::cast_slice(&verts);
+        let need = bytes.len().max(64) as u64;
+        if self
+            .vertices
+            .as_ref()
+            .map(|(_, cap)| *cap < need)
+            .unwrap_or(true)
+        {
+            let cap = need.next_power_of_two();
+            self.vertices = Some((
+                self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("vertices"),
+                    size: cap,
+                    usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+                cap,
+            ));
+        }
+        let (vbuf, _) = self.vertices.as_ref().expect("allocated");
+        if !bytes.is_empty() {
+            self.queue.write_buffer(vbuf, 0, bytes);
+        }
+
+        // Camera and light.
+        let camera_from_world = camera.world_from_camera.inverse().to_homogeneous();
+        let clip_from_world = k.clip_from_camera(0.02, 20.0) * camera_from_world;
+        let centre = nalgebra::center(&lo, &hi);
+        let radius = if instances.is_empty() {
+            1.0
+        } else {
+            (hi - lo).norm() * 0.5 + 0.05
+        };
+        let dir = Vector3::from(light.direction)
+            .try_normalize(1e-9)
+            .unwrap_or(-Vector3::z());
+        let eye = centre - dir * (radius * 2.0);
+        let up = if dir.z.abs() > 0.9 {
+            Vector3::y()
+        } else {
+            Vector3::z()
+        };
+        let light_view = Matrix4::look_at_rh(&eye, &centre, &up);
+        // Orthographic, depth to [0, 1] as wgpu wants.
+        let (n, f) = (0.01, radius * 4.0);
+        let ortho = Matrix4::new(
+            1.0 / radius,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            1.0 / radius,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            -1.0 / (f - n),
+            -n / (f - n),
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let fwd = camera.world_from_camera.rotation * Vector3::z();
+        let cam = camera.world_from_camera.translation.vector;
+        let u = FrameUniform {
+            clip_from_world: to_cols(&clip_from_world),
+            light_clip_from_world: to_cols(&(ortho * light_view)),
+            camera_pos: [cam.x as f32, cam.y as f32, cam.z as f32, 1.0],
+            camera_forward: [fwd.x as f32, fwd.y as f32, fwd.z as f32, 0.0],
+            light_dir: [
+                dir.x as f32,
+                dir.y as f32,
+                dir.z as f32,
+                light.intensity as f32,
+            ],
+            params: [light.ambient as f32, 0.001, 0.0, 0.0],
+        };
+        self.queue
+            .write_buffer(&self.uniform, 0, bytemuck::bytes_of(&u));
+
+        let shadow_view = self.shadow.create_view(&Default::default());
+        let bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("frame"),
+            layout: &self.bind_layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: self.uniform.as_entire_binding(),
+            }],
+        });
+        let shadow_bind = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("shadow-map"),
+            layout: &self.shadow_layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: wgpu::BindingResource::TextureView(&shadow_view),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::Sampler(&self.sampler),
+                },
+            ],
+        });
+        let count = verts.len() as u32;
+        let t = self.targets.as_ref().expect("made");
+        let mut enc = self.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("shadow"),
+                color_attachments: &[],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &shadow_view,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Store,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.shadow_pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.set_vertex_buffer(0, vbuf.slice(..));
+            pass.draw(0..count, 0..1);
+        }
+        {
+            let views = [
+                t.color.create_view(&Default::default()),
+                t.depth_m.create_view(&Default::default()),
+                t.ids.create_view(&Default::default()),
+            ];
+            let zview = t.zbuf.create_view(&Default::default());
+            let clear = |c: wgpu::Color| wgpu::Operations {
+                load: wgpu::LoadOp::Clear(c),
+                store: wgpu::StoreOp::Store,
+            };
+            let attachments: Vec<Option<wgpu::RenderPassColorAttachment>> = views
+                .iter()
+                .enumerate()
+                .map(|(i, v)| {
+                    Some(wgpu::RenderPassColorAttachment {
+                        view: v,
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: clear(if i == 0 {
+                            wgpu::Color {
+                                r: 0.02,
+                                g: 0.02,
+                                b: 0.025,
+                                a: 1.0,
+                            }
+                        } else {
+                            wgpu::Color::TRANSPARENT
+                        }),
+                    })
+                })
+                .collect();
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("scene"),
+                color_attachments: &attachments,
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &zview,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Discard,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&self.pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.set_bind_group(1, &shadow_bind, &[]);
+            pass.set_vertex_buffer(0, vbuf.slice(..));
+            pass.draw(0..count, 0..1);
+        }
+        let plane = t.padded_row as u64 * t.height as u64;
+        for (i, tex) in [&t.color, &t.depth_m, &t.ids].into_iter().enumerate() {
+            enc.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo {
+                    texture: tex,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &t.readback,
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: i as u64 * plane,
+                        bytes_per_row: Some(t.padded_row),
+                        rows_per_image: Some(t.height),
+                    },
+                },
+                wgpu::Extent3d {
+                    width: t.width,
+                    height: t.height,
+                    depth_or_array_layers: 1,
+                },
+            );
+        }
+        self.queue.submit([enc.finish()]);
+        let frame = read_back(&self.device, t)?;
+        self.take_error()?;
+        Ok(frame)
+    }
+}
+
+/// Waits for submitted work and map callbacks.
+pub(super) fn wait_for_map(device: &wgpu::Device) -> Result<(), RenderError> {
+    device
+        .poll(wgpu::PollType::wait_indefinitely())
+        .map(|_| ())
+        .map_err(|e| RenderError::Readback(e.to_string()))
+}
+
+fn read_back(device: &wgpu::Device, t: &Targets) -> Result<Frame, RenderError> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    t.readback.map_async(wgpu::MapMode::Read, .., move |r| {
+        let _ = tx.send(r);
+    });
+    wait_for_map(device)?;
+    rx.recv()
+        .map_err(|e| RenderError::Readback(e.to_string()))?
+        .map_err(|e| RenderError::Readback(e.to_string()))?;
+    let (w, h, row) = (t.width as usize, t.height as usize, t.padded_row as usize);
+    let frame = {
+        let data = t
+            .readback
+            .get_mapped_range(..)
+            .map_err(|e| RenderError::Readback(e.to_string()))?;
+        let plane = |i: usize| &data[i * row * h..(i + 1) * row * h];
+        let unpad = |p: &[u8]| -> Vec<u8> {
+            (0..h)
+                .flat_map(|y| p[y * row..y * row + w * 4].iter().copied())
+                .collect()
+        };
+        let color = unpad(plane(0));
+        let depth_m: Vec<f32> = bytemuck::pod_collect_to_vec(&unpad(plane(1)));
+        let ids: Vec<u32> = bytemuck::pod_collect_to_vec(&unpad(plane(2)));
+        Frame {
+            width: t.width,
+            height: t.height,
+            color,
+            depth_m,
+            ids,
+        }
+    };
+    t.readback.unmap();
+    Ok(frame)
+}

@@ -1,0 +1,365 @@
+//! Near-eye IR images on the GPU (a compute shader, `eye.wgsl`), with the
+//! same geometry as the analytic ground truth in [`super::eye`].
+
+use super::eye::{EyeCamera, EyeState};
+use super::gpu::{RenderError, Renderer};
+use bytemuck::{Pod, Zeroable};
+use serde::{Deserialize, Serialize};
+
+/// Imaging settings of a near-eye camera.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NearEyeSettings {
+    /// Samples per pixel along each axis (anti-aliasing).
+    pub samples: u32,
+    /// Footprint of the samples in pixels (above 1 blurs like defocus).
+    pub blur_spread_px: f64,
+    pub exposure: f64,
+    /// Read-noise standard deviation (fraction of full scale).
+    pub noise_sigma: f64,
+    pub glint_gain: f64,
+    /// Radius of an LED's emitting area.
+    pub led_radius_m: f64,
+    pub noise_seed: u32,
+}
+
+impl Default for NearEyeSettings {
+    fn default() -> Self {
+        NearEyeSettings {
+            samples: 2,
+            blur_spread_px: 1.5,
+            exposure: 1.6,
+            noise_sigma: 0.01,
+            glint_gain: 2.0,
+            led_radius_m: 0.0008,
+            noise_seed: 1,
+        }
+    }
+}
+
+/// A rendered near-eye image with per-pixel coverage (for evaluation only).
+#[derive(Clone, Debug)]
+pub struct NearEyeImage {
+    pub width: u32,
+    pub height: u32,
+    /// Grey level in [0, 1].
+    pub intensity: Vec<f32>,
+    /// Share of each pixel's samples that saw the pupil / a glint.
+    pub pupil_coverage: Vec<f32>,
+    pub glint_coverage: Vec<f32>,
+    /// Surface seen by the pixel's central sample: 1 skin, 2 lash, 3 sclera, 4 iris, 5 pupil.
+    pub labels: Vec<u8>,
+}
+
+impl NearEyeImage {
+    pub fn to_u8(&self) -> Vec<u8> {
+        self.intensity
+            .iter()
+            .map(|&v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+            .collect()
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct EyeUniform {
+    cam_x: [f32; 4],
+    cam_y: [f32; 4],
+    cam_z: [f32; 4],
+    cam_pos: [f32; 4],
+    intr: [f32; 4],
+    dims: [u32; 4],
+    eye: [f32; 4],
+    cornea: [f32; 4],
+    pupil: [f32; 4],
+    axis: [f32; 4],
+    lid: [f32; 4],
+    optics: [f32; 4],
+    misc: [f32; 4],
+    lidf: [f32; 4],
+    leds: [[f32; 4]; 4],
+}
+
+pub(super) struct EyePipeline {
+    pipeline: wgpu::RenderPipeline,
+    layout: wgpu::BindGroupLayout,
+    uniform: wgpu::Buffer,
+    /// Target texture, readback buffer, size, padded row bytes.
+    target: Option<(wgpu::Texture, wgpu::Buffer, (u32, u32), u32)>,
+}
+
+const EYE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+
+impl EyePipeline {
+    pub(super) fn new(device: &wgpu::Device) -> Self {
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("eye.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("eye.wgsl").into()),
+        });
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("eye"),
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::FRAGMENT,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            }],
+        });
+        let pl = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("eye"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        // A full-screen fragment pass (on lavapipe as fast as the same code
+        // as a compute shader, and simpler to read back).
+        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("eye"),
+            layout: Some(&pl),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_full"),
+                compilation_options: Default::default(),
+                buffers: &[],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: None,
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &module,
+                entry_point: Some("fs_eye"),
+                compilation_options: Default::default(),
+                targets: &[Some(EYE_FORMAT.into())],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        let uniform = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("eye-uniform"),
+            size: std::mem::size_of::<EyeUniform>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        EyePipeline {
+            pipeline,
+            layout,
+            uniform,
+            target: None,
+        }
+    }
+}
+
+fn mm3(p: &nalgebra::Point3<f64>, w: f64) -> [f32; 4] {
+    [
+        (p.x * 1e3) as f32,
+        (p.y * 1e3) as f32,
+        (p.z * 1e3) as f32,
+        w as f32,
+    ]
+}
+
+fn v4(v: &nalgebra::Vector3<f64>, w: f64) -> [f32; 4] {
+    [v.x as f32, v.y as f32, v.z as f32, w as f32]
+}
+
+impl Renderer {
+    /// Renders what near-eye camera `cam` sees of `eye`.
+    pub fn render_near_eye(
+        &mut self,
+        cam: &EyeCamera,
+        eye: &EyeState,
+        s: &NearEyeSettings,
+    ) -> Result<NearEyeImage, RenderError> {
+        let k = cam.intrinsics;
+        if k.width == 0 || k.height == 0 || k.width > 4096 || k.height > 4096 {
+            return Err(RenderError::Camera {
+                what: format!("near-eye {}x{}", k.width, k.height),
+                why: "size must be between 1 and 4096 pixels".into(),
+            });
+        }
+        if cam.leds.len() > 4 {
+            return Err(RenderError::Camera {
+                what: "near-eye LEDs".into(),
+                why: format!("at most 4 LEDs per camera, got {}", cam.leds.len()),
+            });
+        }
+        let (device, queue) = (self.device().clone(), self.queue().clone());
+        if self.eye_pipeline.is_none() {
+            let p = self.checked(EyePipeline::new)?;
+            self.eye_pipeline = Some(p);
+        }
+        let pipe = self.eye_pipeline.as_mut().expect("made");
+        let r = cam.head_from_camera.rotation.to_rotation_matrix();
+        let m = r.matrix();
+        let p = &eye.params;
+        let mut leds = [[0.0f32; 4]; 4];
+        for (i, l) in cam.leds.iter().enumerate() {
+            leds[i] = mm3(l, 1.0);
+        }
+        let u = EyeUniform {
+            cam_x: v4(&m.column(0).into_owned(), 0.0),
+            cam_y: v4(&m.column(1).into_owned(), 0.0),
+            cam_z: v4(&m.column(2).into_owned(), 0.0),
+            cam_pos: mm3(
+                &nalgebra::Point3::from(cam.head_from_camera.translation.vector),
+                1.0,
+            ),
+            intr: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
+            dims: [k.width, k.height, s.samples.clamp(1, 8), s.noise_seed],
+            eye: mm3(&eye.center, p.eyeball_radius_m * 1e3),
+            cornea: mm3(&eye.cornea_center(), p.cornea_radius_m * 1e3),
+            pupil: mm3(&eye.pupil_center(), p.pupil_radius_m * 1e3),
+            axis: v4(&eye.optical_axis, p.iris_radius_m * 1e3),
+            lid: [
+                (p.lid_radius_m * 1e3) as f32,
+                p.upper_lid_deg as f32,
+                p.lower_lid_deg as f32,
+                p.openness as f32,
+            ],
+            optics: [
+                p.refractive_index as f32,
+                s.exposure as f32,
+                s.noise_sigma as f32,
+                s.blur_spread_px as f32,
+            ],
+            misc: [
+                cam.leds.len() as f32,
+                s.glint_gain as f32,
+                (s.led_radius_m * 1e3) as f32,
+                (p.iris_seed % 1000) as f32,
+            ],
+            lidf: [
+                p.upper_lid_follow as f32,
+                p.lower_lid_follow as f32,
+                eye.gaze_elevation_deg() as f32,
+                0.0,
+            ],
+            leds,
+        };
+        queue.write_buffer(&pipe.uniform, 0, bytemuck::bytes_of(&u));
+        let dims = (k.width, k.height);
+        if pipe.target.as_ref().map(|t| t.2 != dims).unwrap_or(true) {
+            let tex = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some("eye"),
+                size: wgpu::Extent3d {
+                    width: k.width,
+                    height: k.height,
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: EYE_FORMAT,
+                usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+                view_formats: &[],
+            });
+            let row = (k.width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
+                * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+            let readback = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("eye-readback"),
+                size: row as u64 * k.height as u64,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            pipe.target = Some((tex, readback, dims, row));
+        }
+        let (tex, readback, _, row) = pipe.target.as_ref().expect("made");
+        let row = *row;
+        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("eye"),
+            layout: &pipe.layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: pipe.uniform.as_entire_binding(),
+            }],
+        });
+        let view = tex.create_view(&Default::default());
+        let mut enc = device.create_command_encoder(&Default::default());
+        {
+            let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("eye"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: None,
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_pipeline(&pipe.pipeline);
+            pass.set_bind_group(0, &bind, &[]);
+            pass.draw(0..3, 0..1);
+        }
+        enc.copy_texture_to_buffer(
+            wgpu::TexelCopyTextureInfo {
+                texture: tex,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: readback,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(row),
+                    rows_per_image: Some(k.height),
+                },
+            },
+            wgpu::Extent3d {
+                width: k.width,
+                height: k.height,
+                depth_or_array_layers: 1,
+            },
+        );
+        queue.submit([enc.finish()]);
+        let (tx, rx) = std::sync::mpsc::channel();
+        readback.map_async(wgpu::MapMode::Read, .., move |r| {
+            let _ = tx.send(r);
+        });
+        super::gpu::wait_for_map(&device)?;
+        rx.recv()
+            .map_err(|e| RenderError::Readback(e.to_string()))?
+            .map_err(|e| RenderError::Readback(e.to_string()))?;
+        let img = {
+            let data = readback
+                .get_mapped_range(..)
+                .map_err(|e| RenderError::Readback(e.to_string()))?;
+            let w = k.width as usize;
+            let px: Vec<[f32; 4]> = (0..k.height as usize)
+                .flat_map(|y| {
+                    data[y * row as usize..y * row as usize + w * 4]
+                        .chunks_exact(4)
+                        .map(|c| {
+                            [
+                                c[0] as f32 / 255.0,
+                                c[1] as f32 / 255.0,
+                                c[2] as f32 / 255.0,
+                                c[3] as f32,
+                            ]
+                        })
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+            NearEyeImage {
+                width: k.width,
+                height: k.height,
+                intensity: px.iter().map(|p| p[0]).collect(),
+                pupil_coverage: px.iter().map(|p| p[1]).collect(),
+                glint_coverage: px.iter().map(|p| p[2]).collect(),
+                labels: px.iter().map(|p| p[3] as u8).collect(),
+            }
+        };
+        readback.unmap();
+        self.take_error()?;
+        Ok(img)
+    }
+}

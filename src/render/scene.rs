@@ -1,0 +1,169 @@
+//! What the cameras see of the simulated world: meshes for the table, the
+//! objects and the robot's links at their current poses, and the cameras'
+//! poses (the D435i on the hand, the scene camera on the head).
+
+use super::gpu::Instance;
+use super::{Camera, Intrinsics, Light};
+use crate::assets::mesh::TriMesh;
+use crate::assets::Material;
+use crate::math::Pose;
+use crate::robot::model::Shape;
+use crate::scene::Scene;
+use crate::sim::SimWorld;
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use std::sync::Arc;
+
+/// Id of the table in id images; objects are 1 + their index, robot links
+/// start at `ROBOT_ID_BASE`.
+pub const TABLE_ID: u32 = 1000;
+pub const ROBOT_ID_BASE: u32 = 2000;
+
+/// Meshes that do not change between frames, built once per world.
+pub struct SceneMeshes {
+    table: (Arc<TriMesh>, Pose, [f32; 3]),
+    objects: Vec<Arc<TriMesh>>,
+    /// Per robot link: its visual meshes in the link frame.
+    links: Vec<Vec<(Arc<TriMesh>, [f32; 3])>>,
+}
+
+fn link_mesh(shape: &Shape) -> TriMesh {
+    match shape {
+        Shape::Box { size } => TriMesh::cuboid(*size),
+        Shape::Cylinder { radius, length } => TriMesh::cylinder(*radius, *length, 24),
+        Shape::Capsule { radius, length } => TriMesh::capsule(*radius, *length, 20, 12),
+        Shape::Sphere { radius } => TriMesh::ellipsoid(Vector3::repeat(*radius), 20, 12),
+        Shape::ConvexHull { points } => {
+            let pts: Vec<_> = points
+                .iter()
+                .map(|p| rapier3d::math::Vector::new(p.x as f32, p.y as f32, p.z as f32))
+                .collect();
+            let (v, idx) = rapier3d::parry::transformation::convex_hull(&pts);
+            let mut m = TriMesh::default();
+            let centre = v.iter().fold(Vector3::zeros(), |a, p| {
+                a + Vector3::new(p.x as f64, p.y as f64, p.z as f64)
+            }) / v.len().max(1) as f64;
+            for t in idx {
+                let [a, b, c] = t.map(|i| {
+                    let p = v[i as usize];
+                    nalgebra::Point3::new(p.x as f64, p.y as f64, p.z as f64)
+                });
+                let mut n = (b - a).cross(&(c - a));
+                if n.dot(&(a.coords - centre)) < 0.0 {
+                    n = -n;
+                }
+                let n = n.try_normalize(1e-12).unwrap_or(Vector3::z());
+                let base = m.positions.len() as u32;
+                m.positions.extend([a, b, c]);
+                m.normals.extend([n, n, n]);
+                m.triangles.push([base, base + 1, base + 2]);
+            }
+            m
+        }
+    }
+}
+
+impl SceneMeshes {
+    pub fn new(scene: &Scene, world: &SimWorld) -> Self {
+        let t = &scene.file.table;
+        let table = (
+            Arc::new(TriMesh::cuboid(Vector3::from(t.size))),
+            Pose::from_parts(
+                Translation3::new(t.center[0], t.center[1], t.top_z - 0.5 * t.size[2]),
+                UnitQuaternion::identity(),
+            ),
+            t.color,
+        );
+        let objects = world
+            .objects
+            .iter()
+            .map(|o| Arc::new(o.def.mesh.clone()))
+            .collect();
+        let links = world
+            .model
+            .links
+            .iter()
+            .map(|l| {
+                l.visual
+                    .iter()
+                    .map(|g| {
+                        let mut m = TriMesh::default();
+                        m.append(&link_mesh(&g.shape), &g.link_from_shape);
+                        (Arc::new(m), [g.rgba[0], g.rgba[1], g.rgba[2]])
+                    })
+                    .collect()
+            })
+            .collect();
+        SceneMeshes {
+            table,
+            objects,
+            links,
+        }
+    }
+
+    /// Every mesh at its pose in the world now.
+    pub fn instances(&self, world: &SimWorld) -> Vec<Instance> {
+        let mut out = vec![Instance {
+            mesh: self.table.0.clone(),
+            world_from_mesh: self.table.1,
+            color: self.table.2,
+            id: TABLE_ID,
+            material: Material::Matte,
+            texture_seed: 7,
+        }];
+        for (i, o) in world.objects.iter().enumerate() {
+            out.push(Instance {
+                mesh: self.objects[i].clone(),
+                world_from_mesh: world.object_pose(i),
+                color: o.def.color,
+                id: 1 + i as u32,
+                material: o.def.material,
+                texture_seed: 101 + 37 * i as u32,
+            });
+        }
+        for (l, meshes) in self.links.iter().enumerate() {
+            let pose = world.link_pose(l);
+            for (m, color) in meshes {
+                out.push(Instance {
+                    mesh: m.clone(),
+                    world_from_mesh: pose,
+                    color: *color,
+                    id: ROBOT_ID_BASE + l as u32,
+                    material: Material::Glossy,
+                    texture_seed: 0,
+                });
+            }
+        }
+        out
+    }
+}
+
+/// The D435i colour camera on the hand, at the link
+/// `camera_color_optical_frame` (or the hand, if the robot has no camera).
+pub fn hand_camera(world: &SimWorld) -> Camera {
+    let m = &world.model;
+    let link = m
+        .link_index("camera_color_optical_frame")
+        .or_else(|| m.link_index("panda_hand"))
+        .unwrap_or(m.links.len() - 1);
+    Camera {
+        intrinsics: Intrinsics::d435i_color(),
+        world_from_camera: world.link_pose(link),
+    }
+}
+
+/// The head's scene camera of `rig`, with the head where the scene puts it.
+pub fn scene_camera(scene: &Scene, rig: &super::rig::Rig) -> Camera {
+    Camera {
+        intrinsics: rig.scene_intrinsics,
+        world_from_camera: scene.file.user.head.pose() * rig.head_from_scene_camera,
+    }
+}
+
+pub fn light(scene: &Scene) -> Light {
+    let l = &scene.file.lighting;
+    Light {
+        direction: l.direction,
+        intensity: l.intensity,
+        ambient: l.ambient,
+    }
+}

@@ -1,0 +1,120 @@
+// Scene pass: shaded colour, metric depth along the optical axis and the
+// object id per pixel; and a depth-only pass from the light for shadows.
+
+struct Frame {
+    clip_from_world: mat4x4<f32>,
+    light_clip_from_world: mat4x4<f32>,
+    // Camera position (xyz) and unused w.
+    camera_pos: vec4<f32>,
+    // Optical axis of the camera in the world (xyz).
+    camera_forward: vec4<f32>,
+    // Direction the light travels (xyz), intensity (w).
+    light_dir: vec4<f32>,
+    // Ambient (x), shadow bias (y).
+    params: vec4<f32>,
+};
+
+@group(0) @binding(0) var<uniform> frame: Frame;
+@group(1) @binding(0) var shadow_map: texture_depth_2d;
+@group(1) @binding(1) var shadow_sampler: sampler_comparison;
+
+struct VertexIn {
+    @location(0) position: vec3<f32>,
+    @location(1) normal: vec3<f32>,
+    @location(2) color: vec3<f32>,
+    // Object id, material, texture seed.
+    @location(3) tag: vec3<u32>,
+};
+
+struct VertexOut {
+    @builtin(position) clip: vec4<f32>,
+    @location(0) world: vec3<f32>,
+    @location(1) normal: vec3<f32>,
+    @location(2) color: vec3<f32>,
+    @location(3) @interpolate(flat) tag: vec3<u32>,
+};
+
+@vertex
+fn vs_shadow(v: VertexIn) -> @builtin(position) vec4<f32> {
+    return frame.light_clip_from_world * vec4<f32>(v.position, 1.0);
+}
+
+@vertex
+fn vs_main(v: VertexIn) -> VertexOut {
+    var o: VertexOut;
+    o.clip = frame.clip_from_world * vec4<f32>(v.position, 1.0);
+    o.world = v.position;
+    o.normal = v.normal;
+    o.color = v.color;
+    o.tag = v.tag;
+    return o;
+}
+
+struct FragmentOut {
+    @location(0) color: vec4<f32>,
+    @location(1) depth_m: f32,
+    @location(2) id: u32,
+};
+
+fn hash3(p: vec3<f32>) -> f32 {
+    let q = fract(p * 0.1031);
+    let r = q + dot(q, q.yzx + 33.33);
+    return fract((r.x + r.y) * r.z);
+}
+
+// Value noise, for per-object surface texture.
+fn noise3(p: vec3<f32>) -> f32 {
+    let i = floor(p);
+    let f = fract(p);
+    let u = f * f * (3.0 - 2.0 * f);
+    let a = mix(mix(hash3(i), hash3(i + vec3(1.0, 0.0, 0.0)), u.x),
+                mix(hash3(i + vec3(0.0, 1.0, 0.0)), hash3(i + vec3(1.0, 1.0, 0.0)), u.x), u.y);
+    let b = mix(mix(hash3(i + vec3(0.0, 0.0, 1.0)), hash3(i + vec3(1.0, 0.0, 1.0)), u.x),
+                mix(hash3(i + vec3(0.0, 1.0, 1.0)), hash3(i + vec3(1.0, 1.0, 1.0)), u.x), u.y);
+    return mix(a, b, u.z);
+}
+
+fn shadow_factor(world: vec3<f32>, n: vec3<f32>) -> f32 {
+    let lc = frame.light_clip_from_world * vec4<f32>(world + n * 0.002, 1.0);
+    let ndc = lc.xyz / lc.w;
+    let uv = vec2<f32>(ndc.x * 0.5 + 0.5, 0.5 - ndc.y * 0.5);
+    if (uv.x < 0.0 || uv.x > 1.0 || uv.y < 0.0 || uv.y > 1.0 || ndc.z > 1.0) {
+        return 1.0;
+    }
+    let texel = 1.0 / vec2<f32>(textureDimensions(shadow_map));
+    var lit = 0.0;
+    for (var dy = -1; dy <= 1; dy++) {
+        for (var dx = -1; dx <= 1; dx++) {
+            lit += textureSampleCompareLevel(shadow_map, shadow_sampler,
+                uv + vec2<f32>(f32(dx), f32(dy)) * texel, ndc.z - frame.params.y);
+        }
+    }
+    return lit / 9.0;
+}
+
+@fragment
+fn fs_main(v: VertexOut, @builtin(front_facing) front: bool) -> FragmentOut {
+    var n = normalize(v.normal);
+    if (!front) {
+        n = -n;
+    }
+    let l = -normalize(frame.light_dir.xyz);
+    let diffuse = max(dot(n, l), 0.0) * frame.light_dir.w * shadow_factor(v.world, n);
+    // Procedural texture: two octaves of value noise keyed by the seed.
+    let seed = f32(v.tag.z % 997u);
+    let t = 0.75 * noise3(v.world * 60.0 + seed) + 0.25 * noise3(v.world * 240.0 + seed * 1.7);
+    let albedo = v.color * (0.8 + 0.4 * t);
+    var rgb = albedo * (frame.params.x + diffuse);
+    // Glossy materials (1) get a specular highlight.
+    if (v.tag.y == 1u) {
+        let view = normalize(frame.camera_pos.xyz - v.world);
+        let h = normalize(l + view);
+        rgb += vec3<f32>(0.5) * pow(max(dot(n, h), 0.0), 40.0) * frame.light_dir.w;
+    }
+    var o: FragmentOut;
+    // Stored sRGB-encoded, as a camera delivers it.
+    o.color = vec4<f32>(pow(clamp(rgb, vec3<f32>(0.0), vec3<f32>(1.0)), vec3<f32>(1.0 / 2.2)), 1.0);
+    o.depth_m = dot(v.world - frame.camera_pos.xyz, frame.camera_forward.xyz);
+    o.id = v.tag.x;
+    return o;
+}
