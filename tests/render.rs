@@ -8,7 +8,6 @@ use gazegrasp::render::near_eye::NearEyeSettings;
 use gazegrasp::render::rig::{look_at, Rig};
 use gazegrasp::render::scene::{light, SceneMeshes, TABLE_ID};
 use gazegrasp::render::{Camera, Intrinsics, Renderer};
-use gazegrasp::rng::Rng;
 use gazegrasp::robot::model::RobotModel;
 use gazegrasp::scene::Scene;
 use gazegrasp::sim::{SimConfig, SimWorld};
@@ -70,7 +69,7 @@ fn depth_of_a_tilted_plane_matches_its_analytic_distance() {
             k.cx,
             &f.ids,
             |_| Default::default(),
-            &mut Rng::new(3),
+            3,
         );
         let (mut n, mut sum, mut sum2, mut expect2) = (0.0, 0.0, 0.0, 0.0);
         let on_table = truth.iter().filter(|&&z| z > 0.0).count() as f64;
@@ -236,23 +235,22 @@ fn blink_frames_show_no_pupil_or_glints() {
     }
 }
 
-/// Compares with a stored image; on failure writes `-actual.png` and
-/// `-difference.png` beside `target/golden/`.
-fn check_golden(name: &str, width: u32, height: u32, grey: &[u8]) {
+/// Compares RGBA pixels with a stored image; on failure writes
+/// `-actual.png` and `-difference.png` into `target/golden/`.
+fn check_golden(name: &str, width: u32, height: u32, rgba: &[u8]) {
     let path = Path::new("tests/golden").join(format!("{name}.png"));
-    let rgba: Vec<u8> = grey.iter().flat_map(|&v| [v, v, v, 255]).collect();
     if std::env::var("GAZEGRASP_BLESS").is_ok() {
-        gazegrasp::render::output::write_rgba(&path, width, height, &rgba).expect("bless");
+        gazegrasp::render::output::write_rgba(&path, width, height, rgba).expect("bless");
         return;
     }
     let want = image::open(&path)
         .unwrap_or_else(|e| panic!("{}: {e} (GAZEGRASP_BLESS=1 writes it)", path.display()))
-        .to_luma8();
+        .to_rgba8();
     assert_eq!((want.width(), want.height()), (width, height));
     let diff: Vec<u8> = want
         .as_raw()
         .iter()
-        .zip(grey)
+        .zip(rgba)
         .map(|(a, b)| a.abs_diff(*b))
         .collect();
     let mean = diff.iter().map(|&d| d as f64).sum::<f64>() / diff.len() as f64;
@@ -266,12 +264,12 @@ fn check_golden(name: &str, width: u32, height: u32, grey: &[u8]) {
             &out.join(format!("{name}-actual.png")),
             width,
             height,
-            &rgba,
+            rgba,
         )
         .expect("actual");
         let d: Vec<u8> = diff
-            .iter()
-            .flat_map(|&v| [v.saturating_mul(8), 0, 0, 255])
+            .chunks(4)
+            .flat_map(|c| [c[0].max(c[1]).max(c[2]).saturating_mul(8), 0, 0, 255])
             .collect();
         gazegrasp::render::output::write_rgba(
             &out.join(format!("{name}-difference.png")),
@@ -282,6 +280,18 @@ fn check_golden(name: &str, width: u32, height: u32, grey: &[u8]) {
         .expect("diff");
         panic!("{name}: mean difference {mean:.2}, 99.9th percentile {p999}; see target/golden/");
     }
+}
+
+#[test]
+fn hand_camera_colour_matches_the_golden_image() {
+    let scene = Scene::paper_objects().expect("scene");
+    let world = SimWorld::new(&scene, RobotModel::panda(), SimConfig::default()).expect("world");
+    let inst = SceneMeshes::new(&scene, &world).instances(&world);
+    let cam = gazegrasp::render::scene::hand_camera(&world);
+    let f = renderer()
+        .render(&cam, &inst, &light(&scene))
+        .expect("render");
+    check_golden("hand_color", f.width, f.height, &f.color);
 }
 
 #[test]
@@ -297,5 +307,6 @@ fn near_eye_image_matches_the_golden_image() {
     let img = renderer()
         .render_near_eye(&cams[0].1, &eye, &quiet())
         .expect("render");
-    check_golden("eye_left_nasal", img.width, img.height, &img.to_u8());
+    let rgba: Vec<u8> = img.to_u8().iter().flat_map(|&v| [v, v, v, 255]).collect();
+    check_golden("eye_left_nasal", img.width, img.height, &rgba);
 }

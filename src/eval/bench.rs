@@ -96,7 +96,6 @@ pub fn render(scene: &Scene, model: RobotModel, frames: usize) -> anyhow::Result
     let cam = hand_camera(&world);
     let l = light(scene);
     let dm = DepthModel::default();
-    let mut rng = crate::rng::Rng::new(0);
     r.render(&cam, &inst, &l)?;
     let (mut t_render, mut t_depth) = (0.0, 0.0);
     let k = cam.intrinsics;
@@ -112,7 +111,7 @@ pub fn render(scene: &Scene, model: RobotModel, frames: usize) -> anyhow::Result
             k.cx,
             &f.ids,
             |_| Default::default(),
-            &mut rng,
+            0,
         );
         std::hint::black_box(d);
         t_render += (t1 - t0).as_secs_f64();

@@ -8,7 +8,7 @@ use crate::render::near_eye::NearEyeSettings;
 use crate::render::output::{depth_vis, write_rgba, write_u16};
 use crate::render::rig::Rig;
 use crate::render::scene::{
-    hand_camera, light, scene_camera, SceneMeshes, ROBOT_ID_BASE, TABLE_ID,
+    check_camera_clear, hand_camera, light, scene_camera, SceneMeshes, ROBOT_ID_BASE, TABLE_ID,
 };
 use crate::render::{Intrinsics, Renderer};
 use crate::rng::Rng;
@@ -120,6 +120,15 @@ pub fn write(
     let light = light(scene);
     let hand = hand_camera(&world);
     let head = scene_camera(scene, rig);
+    check_camera_clear(scene, &world, "the hand camera", &hand.world_from_camera)
+        .map_err(anyhow::Error::msg)?;
+    check_camera_clear(
+        scene,
+        &world,
+        "the scene camera (user.head with the rig's scene_camera)",
+        &head.world_from_camera,
+    )
+    .map_err(anyhow::Error::msg)?;
     let frame = renderer.render(&hand, &instances, &light)?;
     let model_d = DepthModel::default();
     let material_of = |id: u32| {
@@ -138,7 +147,7 @@ pub fn write(
         k.cx,
         &frame.ids,
         material_of,
-        &mut Rng::new(seed),
+        seed,
     );
     let head_frame = renderer.render(&head, &instances, &light)?;
     let mut written = Vec::new();

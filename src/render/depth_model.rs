@@ -51,7 +51,9 @@ impl DepthModel {
 
     /// Applies the artefacts to `depth_m` (row-major, 0 = no depth) seen with
     /// colour focal length `fx` and principal point `cx`; `material_of` gives
-    /// each pixel's material from its instance id. Returns millimetres.
+    /// each pixel's material from its instance id. Returns millimetres. The
+    /// noise of each row comes from `seed` and the row alone, so the result
+    /// does not depend on how many threads share the work.
     #[allow(clippy::too_many_arguments)]
     pub fn apply(
         &self,
@@ -61,77 +63,127 @@ impl DepthModel {
         fx: f64,
         cx: f64,
         ids: &[u32],
-        material_of: impl Fn(u32) -> Material,
-        rng: &mut Rng,
+        material_of: impl Fn(u32) -> Material + Sync,
+        seed: u64,
     ) -> Vec<u16> {
-        let n = width * height;
-        let mut z: Vec<f64> = depth_m.iter().map(|&d| d as f64).collect();
-        // Materials the projector pattern does not come back from.
-        for i in 0..n {
-            if matches!(material_of(ids[i]), Material::Transparent | Material::Dark) {
-                z[i] = 0.0;
+        let mut out = vec![0u16; width * height];
+        let threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .clamp(1, 8);
+        let rows_per = height.div_ceil(threads).max(1);
+        std::thread::scope(|s| {
+            for (chunk, rows) in out.chunks_mut(rows_per * width).enumerate() {
+                let material_of = &material_of;
+                s.spawn(move || {
+                    let y0 = chunk * rows_per;
+                    for (k, row_out) in rows.chunks_mut(width).enumerate() {
+                        self.row(
+                            depth_m,
+                            width,
+                            height,
+                            y0 + k,
+                            fx,
+                            cx,
+                            ids,
+                            material_of,
+                            seed,
+                            row_out,
+                        );
+                    }
+                });
             }
-        }
-        let valid = |v: f64| v > 0.0;
-        let mut out = z.clone();
+        });
+        out
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn row(
+        &self,
+        depth_m: &[f32],
+        width: usize,
+        height: usize,
+        y: usize,
+        fx: f64,
+        cx: f64,
+        ids: &[u32],
+        material_of: &impl Fn(u32) -> Material,
+        seed: u64,
+        out: &mut [u16],
+    ) {
+        let mut rng = Rng::derive(seed, y as u64);
+        // Depth the projector pattern comes back from.
+        let z = |x: usize, y: usize| -> f64 {
+            let i = y * width + x;
+            match material_of(ids[i]) {
+                Material::Transparent | Material::Dark => 0.0,
+                _ => depth_m[i] as f64,
+            }
+        };
+        let row: Vec<f64> = (0..width).map(|x| z(x, y)).collect();
         let tan_half = (0.5 * self.depth_hfov_deg.to_radians()).tan();
-        for y in 0..height {
-            let row = &z[y * width..(y + 1) * width];
-            // Right-imager visibility: pixel u appears at u - d(u) there, with
-            // d = fx * B / Z in colour pixels. A nearer point to its right
-            // landing at or left of it hides it (scan right to left).
-            let mut min_right = f64::INFINITY;
-            for u in (0..width).rev() {
-                let o = &mut out[y * width + u];
-                let zu = row[u];
-                if !valid(zu) {
-                    continue;
-                }
-                let d = fx * self.baseline_m / zu;
-                let x_right = u as f64 - d;
-                let hidden = min_right < x_right - 0.5;
-                // Outside the right imager's field of view (the left band).
-                let x_cam = (u as f64 - cx) / fx * zu - self.baseline_m;
-                let outside = x_cam / zu < -tan_half;
-                if hidden || outside {
-                    *o = 0.0;
-                }
-                min_right = min_right.min(x_right);
+        let mut keep = vec![true; width];
+        // Right-imager visibility: pixel u appears at u - d(u) there, with
+        // d = fx * B / Z in colour pixels. A nearer point to its right landing
+        // at or left of it hides it (scan right to left).
+        let mut min_right = f64::INFINITY;
+        for u in (0..width).rev() {
+            let zu = row[u];
+            if zu <= 0.0 {
+                keep[u] = false;
+                continue;
             }
+            let x_right = u as f64 - fx * self.baseline_m / zu;
+            let hidden = min_right < x_right - 0.5;
+            // Outside the right imager's field of view (the left band).
+            let outside = ((u as f64 - cx) / fx * zu - self.baseline_m) / zu < -tan_half;
+            if hidden || outside {
+                keep[u] = false;
+            }
+            min_right = min_right.min(x_right);
         }
         // Holes at discontinuities (stereo matching fails on mixed windows).
-        for y in 0..height {
-            for x in 0..width {
-                let i = y * width + x;
-                let zi = z[i];
-                if !valid(zi) {
-                    continue;
-                }
-                let mut jump = false;
-                for (dx, dy) in [(1i64, 0i64), (-1, 0), (0, 1), (0, -1)] {
-                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    if nx < 0 || ny < 0 || nx >= width as i64 || ny >= height as i64 {
-                        continue;
-                    }
-                    let zn = z[ny as usize * width + nx as usize];
-                    if !valid(zn) || (zn - zi).abs() > self.edge_jump * zi {
-                        jump = true;
-                    }
-                }
-                if jump && rng.f64() < self.edge_dropout {
-                    out[i] = 0.0;
-                }
+        let above = (y > 0).then(|| (0..width).map(|x| z(x, y - 1)).collect::<Vec<f64>>());
+        let below = (y + 1 < height).then(|| (0..width).map(|x| z(x, y + 1)).collect::<Vec<f64>>());
+        let mut spare: Option<f64> = None;
+        for x in 0..width {
+            let zi = row[x];
+            if !keep[x] {
+                out[x] = 0;
+                continue;
             }
-        }
-        out.iter()
-            .map(|&zi| {
-                if !(zi >= self.min_depth_m && zi <= self.max_depth_m) {
-                    return 0;
+            let jumps = |zn: f64| zn <= 0.0 || (zn - zi).abs() > self.edge_jump * zi;
+            let mut jump = false;
+            if x > 0 {
+                jump |= jumps(row[x - 1]);
+            }
+            if x + 1 < width {
+                jump |= jumps(row[x + 1]);
+            }
+            if let Some(a) = &above {
+                jump |= jumps(a[x]);
+            }
+            if let Some(b) = &below {
+                jump |= jumps(b[x]);
+            }
+            if (jump && rng.f64() < self.edge_dropout)
+                || !(zi >= self.min_depth_m && zi <= self.max_depth_m)
+            {
+                out[x] = 0;
+                continue;
+            }
+            // Box-Muller gives normals in pairs.
+            let n = match spare.take() {
+                Some(v) => v,
+                None => {
+                    let (a, b) = rng.normal_pair();
+                    spare = Some(b);
+                    a
                 }
-                let noisy = zi + rng.normal() * self.rms_m(zi);
-                (noisy * 1000.0).round().clamp(0.0, u16::MAX as f64) as u16
-            })
-            .collect()
+            };
+            let noisy = zi + n * self.rms_m(zi);
+            out[x] = (noisy * 1000.0).round().clamp(0.0, u16::MAX as f64) as u16;
+        }
     }
 }
 
@@ -162,16 +214,7 @@ mod tests {
             edge_dropout: 0.0,
             ..DepthModel::default()
         };
-        let out = m.apply(
-            &z,
-            w,
-            h,
-            600.0,
-            100.0,
-            &ids,
-            |_| Material::Matte,
-            &mut Rng::new(1),
-        );
+        let out = m.apply(&z, w, h, 600.0, 100.0, &ids, |_| Material::Matte, 1);
         // Disparity 600*0.05/0.5 = 60 px for the box, 30 px for the wall:
         // the wall is hidden for 30 px left of the box.
         let row = &out[0..w];
@@ -180,16 +223,7 @@ mod tests {
         assert!(row[100..140].iter().all(|&v| (480..520).contains(&v)));
         assert_eq!(row[10], 0);
         // Dark objects have no depth.
-        let out = m.apply(
-            &z,
-            w,
-            h,
-            600.0,
-            100.0,
-            &ids,
-            |_| Material::Dark,
-            &mut Rng::new(1),
-        );
+        let out = m.apply(&z, w, h, 600.0, 100.0, &ids, |_| Material::Dark, 1);
         assert!(out.iter().all(|&v| v == 0));
     }
 }

@@ -167,3 +167,45 @@ pub fn light(scene: &Scene) -> Light {
         ambient: l.ambient,
     }
 }
+
+/// Fails if a camera sits inside the table or an object (a config mistake:
+/// its image would be black).
+pub fn check_camera_clear(
+    scene: &Scene,
+    world: &SimWorld,
+    camera: &str,
+    world_from_camera: &Pose,
+) -> Result<(), String> {
+    let p = world_from_camera.translation.vector;
+    let t = &scene.file.table;
+    let inside_table = (p.x - t.center[0]).abs() < 0.5 * t.size[0]
+        && (p.y - t.center[1]).abs() < 0.5 * t.size[1]
+        && p.z < t.top_z
+        && p.z > t.top_z - t.size[2];
+    if inside_table {
+        return Err(format!(
+            "{camera} at [{:.3}, {:.3}, {:.3}] is inside the table of {}",
+            p.x,
+            p.y,
+            p.z,
+            scene.source.display()
+        ));
+    }
+    for (i, o) in world.objects.iter().enumerate() {
+        let (lo, hi) = o.def.bounds();
+        let local = world.object_pose(i).inverse() * nalgebra::Point3::from(p);
+        if local.x > lo.x
+            && local.y > lo.y
+            && local.z > lo.z
+            && local.x < hi.x
+            && local.y < hi.y
+            && local.z < hi.z
+        {
+            return Err(format!(
+                "{camera} at [{:.3}, {:.3}, {:.3}] is inside object `{}`",
+                p.x, p.y, p.z, o.name
+            ));
+        }
+    }
+    Ok(())
+}
