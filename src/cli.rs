@@ -72,6 +72,14 @@ enum Command {
         #[arg(long)]
         gaze_at: Option<String>,
     },
+    /// Finds the pupil and glints in near-eye images (PNG or JPEG, grey or
+    /// colour): per image the ellipse, centre, confidence, glints and time.
+    Pupil {
+        #[arg(required = true)]
+        images: Vec<PathBuf>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -212,6 +220,50 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             )?;
             for f in written {
                 println!("{}", f.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Pupil { images, json } => {
+            check_output(json.as_deref())?;
+            let cfg = crate::eye::pupil::PupilConfig::default();
+            let mut rows = Vec::new();
+            for p in &images {
+                let img = crate::eye::image::Gray::load(p)?;
+                let t0 = std::time::Instant::now();
+                let o = crate::eye::pupil::detect(&img, &cfg);
+                let ms = t0.elapsed().as_secs_f64() * 1e3;
+                match &o.ellipse {
+                    Some(e) => println!(
+                        "{}: pupil at ({:.2}, {:.2}), axes {:.1} x {:.1} px, confidence {:.2}, {} glints, {ms:.1} ms",
+                        p.display(),
+                        e.cx,
+                        e.cy,
+                        e.a,
+                        e.b,
+                        o.confidence,
+                        o.glints.len()
+                    ),
+                    None => println!(
+                        "{}: no pupil ({}), {} glints, {ms:.1} ms",
+                        p.display(),
+                        o.rejected.as_deref().unwrap_or("?"),
+                        o.glints.len()
+                    ),
+                }
+                rows.push(serde_json::json!({
+                    "image": p.display().to_string(),
+                    "width": img.width,
+                    "height": img.height,
+                    "ellipse": o.ellipse,
+                    "center": o.ellipse.map(|e| [e.cx, e.cy]),
+                    "confidence": o.confidence,
+                    "glints": o.glints,
+                    "rejected": o.rejected,
+                    "ms": ms,
+                }));
+            }
+            if let Some(p) = json {
+                crate::io::write_json(&p, &serde_json::json!({ "images": rows }))?;
             }
             Ok(ExitCode::SUCCESS)
         }

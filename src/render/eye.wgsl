@@ -155,7 +155,7 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
                 let ang = atan2(dot(rel, b2), dot(rel, b1));
                 let fib = hash2(vec2<f32>(floor(ang * 40.0), u.misc.w));
                 let ring = smoothstep(u.pupil.w, u.pupil.w + 0.8, rq);
-                base = (0.16 + 0.12 * fib) * (0.7 + 0.3 * ring);
+                base = (0.26 + 0.14 * fib) * (0.75 + 0.25 * ring);
                 label = IRIS;
             }
         }

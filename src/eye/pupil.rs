@@ -1,0 +1,588 @@
+//! The pupil and glints in one near-eye IR image, as in the paper: coarse
+//! localisation by the fast radial symmetry transform (Loy and Zelinsky
+//! 2003) on a downscaled image, which also rejects blinks; then Canny-style
+//! edges with sub-pixel positions around it, filtered (glints, eyelid and
+//! iris edges removed: the pupil edge is the one with the dark pupil on its
+//! inner side), and a robust ellipse fit (direct least squares inside
+//! RANSAC) with a confidence.
+
+use super::ellipse::{fit, Ellipse};
+use super::image::Gray;
+use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PupilConfig {
+    /// Pupil radius range in pixels of the full image.
+    pub min_radius_px: f64,
+    pub max_radius_px: f64,
+    /// Downscale factor for the radial symmetry transform.
+    pub coarse_scale: usize,
+    /// Radial strictness of the transform.
+    pub frst_alpha: f64,
+    /// Minimum dark-blob strength (the transform's response at its peak,
+    /// scaled by image contrast) for a pupil; below it the frame is a blink.
+    pub min_symmetry: f64,
+    pub ransac_iterations: usize,
+    pub inlier_px: f64,
+    /// Minimum confidence to report a pupil.
+    pub min_confidence: f64,
+}
+
+impl Default for PupilConfig {
+    fn default() -> Self {
+        PupilConfig {
+            min_radius_px: 8.0,
+            max_radius_px: 80.0,
+            coarse_scale: 4,
+            frst_alpha: 2.0,
+            min_symmetry: 0.0,
+            ransac_iterations: 200,
+            inlier_px: 0.8,
+            min_confidence: 0.5,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct GlintObs {
+    pub x: f64,
+    pub y: f64,
+    pub area_px: usize,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PupilObs {
+    /// `None` when no pupil was found (blink, or none in view).
+    pub ellipse: Option<Ellipse>,
+    /// In [0, 1]; 0 when no pupil was found.
+    pub confidence: f64,
+    pub glints: Vec<GlintObs>,
+    /// The coarse centre (radial symmetry, then the dark region's centroid).
+    pub coarse: Option<[f64; 2]>,
+    /// Why no pupil was reported, when none was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rejected: Option<String>,
+}
+
+impl PupilObs {
+    fn none(glints: Vec<GlintObs>, why: impl Into<String>) -> Self {
+        PupilObs {
+            ellipse: None,
+            confidence: 0.0,
+            glints,
+            coarse: None,
+            rejected: Some(why.into()),
+        }
+    }
+}
+
+/// Fast radial symmetry transform for dark blobs; returns the strongest
+/// centre (coarse image pixels), its response and the best radius.
+fn frst_dark(img: &Gray, radii: &[usize], alpha: f64) -> Option<(usize, usize, f64)> {
+    let (w, h) = (img.width, img.height);
+    let (gx, gy) = img.gradients();
+    let mags: Vec<f32> = gx
+        .iter()
+        .zip(&gy)
+        .map(|(a, b)| (a * a + b * b).sqrt())
+        .collect();
+    let mut sorted = mags.clone();
+    sorted.sort_unstable_by(f32::total_cmp);
+    let beta = sorted[sorted.len() * 3 / 4].max(1e-4);
+    let mut total = vec![0.0f64; w * h];
+    for &n in radii {
+        let mut o = vec![0.0f64; w * h];
+        let mut m = vec![0.0f64; w * h];
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let i = y * w + x;
+                let g = mags[i];
+                if g <= beta {
+                    continue;
+                }
+                // The gradient points from dark to bright: a dark centre lies
+                // against it.
+                let (ux, uy) = (gx[i] / g, gy[i] / g);
+                let px = x as f64 - (ux as f64 * n as f64).round();
+                let py = y as f64 - (uy as f64 * n as f64).round();
+                if px < 0.0 || py < 0.0 || px >= w as f64 || py >= h as f64 {
+                    continue;
+                }
+                let j = py as usize * w + px as usize;
+                o[j] += 1.0;
+                m[j] += g as f64;
+            }
+        }
+        let kn = if n == 1 { 9.9 } else { 8.0 };
+        let sigma = 0.25 * n as f64;
+        let mut f = Gray {
+            width: w,
+            height: h,
+            data: vec![0.0; w * h],
+        };
+        for i in 0..w * h {
+            let on = o[i].min(kn) / kn;
+            f.data[i] = ((m[i] / kn) * on.powf(alpha)) as f32;
+        }
+        let f = f.blur(sigma.max(0.5));
+        for (t, v) in total.iter_mut().zip(&f.data) {
+            *t += *v as f64;
+        }
+    }
+    let (best, &v) = total.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    let (bx, by) = (best % w, best / w);
+    // The radius whose ring around the centre is darkest inside.
+    Some((bx, by, v / radii.len() as f64))
+}
+
+/// Bright, small blobs: glint candidates, with sub-pixel centroids.
+fn glints(img: &Gray) -> Vec<GlintObs> {
+    let n = img.data.len() as f64;
+    let mean = img.data.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = img
+        .data
+        .iter()
+        .map(|&v| (v as f64 - mean).powi(2))
+        .sum::<f64>()
+        / n;
+    let thr = (mean + 5.0 * var.sqrt()).max(0.75) as f32;
+    let (w, h) = (img.width, img.height);
+    let mut seen = vec![false; w * h];
+    let mut out = Vec::new();
+    for start in 0..w * h {
+        if seen[start] || img.data[start] < thr {
+            continue;
+        }
+        let mut stack = vec![start];
+        seen[start] = true;
+        let (mut sx, mut sy, mut sw, mut area) = (0.0, 0.0, 0.0, 0usize);
+        while let Some(i) = stack.pop() {
+            let (x, y) = (i % w, i / w);
+            let wv = (img.data[i] - thr * 0.8) as f64;
+            sx += wv * x as f64;
+            sy += wv * y as f64;
+            sw += wv;
+            area += 1;
+            for (nx, ny) in [
+                (x.wrapping_sub(1), y),
+                (x + 1, y),
+                (x, y.wrapping_sub(1)),
+                (x, y + 1),
+            ] {
+                if nx < w && ny < h {
+                    let j = ny * w + nx;
+                    if !seen[j] && img.data[j] >= thr {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+            if area > 400 {
+                break;
+            }
+        }
+        if (1..=150).contains(&area) && sw > 0.0 {
+            out.push(GlintObs {
+                x: sx / sw,
+                y: sy / sw,
+                area_px: area,
+            });
+        }
+    }
+    out
+}
+
+/// Detects the pupil and glints in `img`.
+pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
+    let glint_list = glints(img);
+    // Reject images with no contrast at once (black, white, flat).
+    let (lo, hi) = img
+        .data
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    if hi - lo <= 0.05 || hi.is_nan() || lo.is_nan() {
+        return PupilObs::none(glint_list, "no contrast");
+    }
+    // Coarse: radial symmetry on a downscaled image with glints filled in.
+    let mut filled = img.clone();
+    for g in &glint_list {
+        let r = ((g.area_px as f64 / std::f64::consts::PI).sqrt() + 2.0).ceil() as isize;
+        let fill = img
+            .sample(g.x, g.y + r as f64 + 1.0)
+            .min(img.sample(g.x, g.y - r as f64 - 1.0));
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (x, y) = (g.x.round() as isize + dx, g.y.round() as isize + dy);
+                if x >= 0 && y >= 0 && (x as usize) < img.width && (y as usize) < img.height {
+                    filled.data[y as usize * img.width + x as usize] = fill;
+                }
+            }
+        }
+    }
+    let f = cfg.coarse_scale.max(1);
+    let small = filled.downscale(f).blur(1.0);
+    let radii: Vec<usize> = {
+        let (a, b) = (
+            (cfg.min_radius_px / f as f64).max(2.0),
+            (cfg.max_radius_px / f as f64).max(3.0),
+        );
+        let steps = 6;
+        let mut r: Vec<usize> = (0..steps)
+            .map(|k| (a + (b - a) * k as f64 / (steps - 1) as f64).round() as usize)
+            .collect();
+        r.dedup();
+        r
+    };
+    let Some((cx, cy, strength)) = frst_dark(&small, &radii, cfg.frst_alpha) else {
+        return PupilObs::none(glint_list, "no dark blob");
+    };
+    let contrast = (hi - lo) as f64;
+    if strength / contrast < cfg.min_symmetry {
+        return PupilObs::none(
+            glint_list,
+            format!(
+                "no round dark blob (symmetry {:.4}): a blink or no pupil in view",
+                strength / contrast
+            ),
+        );
+    }
+    let coarse = [
+        (cx as f64 + 0.5) * f as f64 - 0.5,
+        (cy as f64 + 0.5) * f as f64 - 0.5,
+    ];
+    // Refine: the connected dark region around the coarse centre (glints
+    // filled in), its centroid and equivalent radius.
+    let sm = filled.blur(1.0);
+    let region = cfg.max_radius_px * 1.2;
+    let d0 = img_percentile_ring(&sm, coarse, 0.0, cfg.min_radius_px * 0.75, 0.5);
+    let d1 = img_percentile_ring(&sm, coarse, 0.0, region * 1.5, 0.6);
+    if d1 - d0 <= 0.04 || d1.is_nan() || d0.is_nan() {
+        return PupilObs::none(
+            glint_list,
+            format!("blob at {coarse:?} is not darker than its surround ({d0:.3} vs {d1:.3})"),
+        );
+    }
+    let dark_thr = d0 + 0.25 * (d1 - d0);
+    let Some((centre, r0)) = dark_region(&sm, coarse, cfg.min_radius_px, region, dark_thr as f32)
+    else {
+        return PupilObs::none(glint_list, format!("no dark region at {coarse:?}"));
+    };
+    if r0 < cfg.min_radius_px * 0.5 {
+        return PupilObs::none(
+            glint_list,
+            format!("dark region at {centre:?} too small (radius {r0:.1} px)"),
+        );
+    }
+    let dark_thr = d0 + 0.3 * (d1 - d0);
+    // Edges with sub-pixel positions in a window around the coarse centre.
+    let roi = cfg.max_radius_px * 1.3;
+    let (x0, x1) = (
+        (coarse[0] - roi).max(1.0) as usize,
+        ((coarse[0] + roi) as usize).min(img.width - 2),
+    );
+    let (y0, y1) = (
+        (coarse[1] - roi).max(1.0) as usize,
+        ((coarse[1] + roi) as usize).min(img.height - 2),
+    );
+    if x1 <= x0 + 4 || y1 <= y0 + 4 {
+        return PupilObs::none(glint_list, "blob at the image border");
+    }
+    let (gx, gy) = sm.gradients();
+    let w = img.width;
+    let mag = |x: usize, y: usize| {
+        let i = y * w + x;
+        (gx[i] * gx[i] + gy[i] * gy[i]).sqrt()
+    };
+    let mut pts: Vec<[f64; 2]> = Vec::new();
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let m0 = mag(x, y);
+            if m0 < 0.01 {
+                continue;
+            }
+            let i = y * w + x;
+            let (ux, uy) = ((gx[i] / m0) as f64, (gy[i] / m0) as f64);
+            // Non-maximum suppression along the gradient, with a parabola
+            // through the three magnitudes for the sub-pixel position.
+            let mp = sm_mag(&gx, &gy, w, x as f64 + ux, y as f64 + uy);
+            let mn = sm_mag(&gx, &gy, w, x as f64 - ux, y as f64 - uy);
+            if !(m0 as f64 >= mp && m0 as f64 > mn) {
+                continue;
+            }
+            let denom = mn - 2.0 * m0 as f64 + mp;
+            let off = if denom.abs() > 1e-12 {
+                (0.5 * (mn - mp) / denom).clamp(-0.5, 0.5)
+            } else {
+                0.0
+            };
+            let (px, py) = (x as f64 + off * ux, y as f64 + off * uy);
+            // Radius within range, gradient pointing away from the centre,
+            // the dark pupil on the inner side and brighter iris outside.
+            let (dx, dy) = (px - centre[0], py - centre[1]);
+            let r = (dx * dx + dy * dy).sqrt();
+            if r < r0 * 0.6 || r > r0 * 1.5 {
+                continue;
+            }
+            if (ux * dx + uy * dy) < 0.5 * r {
+                continue;
+            }
+            let inside = filled.sample(px - 2.5 * ux, py - 2.5 * uy) as f64;
+            let outside = filled.sample(px + 2.5 * ux, py + 2.5 * uy) as f64;
+            if inside > dark_thr || outside < dark_thr {
+                continue;
+            }
+            if glint_list
+                .iter()
+                .any(|g| (g.x - px).hypot(g.y - py) < (g.area_px as f64).sqrt() + 3.0)
+            {
+                continue;
+            }
+            pts.push([px, py]);
+        }
+    }
+    if pts.len() < 8 {
+        return PupilObs::none(
+            glint_list,
+            format!("only {} pupil edge points around {coarse:?}", pts.len()),
+        );
+    }
+    // RANSAC over 5-point fits, then a refit on the inliers.
+    let mut rng = Rng::new(pts.len() as u64);
+    let mut best: Vec<usize> = Vec::new();
+    for _ in 0..cfg.ransac_iterations {
+        let sample: Vec<[f64; 2]> = (0..5)
+            .map(|_| pts[(rng.next_u64() % pts.len() as u64) as usize])
+            .collect();
+        let Some(c) = fit(&sample) else { continue };
+        let Some(e) = c.to_ellipse() else { continue };
+        if e.a > r0 * 1.8
+            || e.b < r0 * 0.4
+            || e.a / e.b > 3.0
+            || (e.cx - centre[0]).hypot(e.cy - centre[1]) > 0.3 * r0
+        {
+            continue;
+        }
+        let inl: Vec<usize> = (0..pts.len())
+            .filter(|&k| c.sampson(pts[k][0], pts[k][1]) < cfg.inlier_px)
+            .collect();
+        if inl.len() > best.len() {
+            best = inl;
+        }
+    }
+    let mut inliers: Vec<[f64; 2]> = best.iter().map(|&k| pts[k]).collect();
+    let mut ellipse = None;
+    for _ in 0..2 {
+        let Some(c) = fit(&inliers) else { break };
+        let Some(e) = c.to_ellipse() else { break };
+        ellipse = Some(e);
+        inliers = pts
+            .iter()
+            .copied()
+            .filter(|p| c.sampson(p[0], p[1]) < cfg.inlier_px)
+            .collect();
+    }
+    let Some(e) = ellipse else {
+        return PupilObs::none(glint_list, "no ellipse fits the edges");
+    };
+    // Confidence: how much of the perimeter has edge support.
+    let perimeter =
+        std::f64::consts::PI * (3.0 * (e.a + e.b) - ((3.0 * e.a + e.b) * (e.a + 3.0 * e.b)).sqrt());
+    let support = (inliers.len() as f64 / perimeter).min(1.0);
+    let confidence = if e.a <= cfg.max_radius_px * 1.3 && e.b >= cfg.min_radius_px * 0.4 {
+        support
+    } else {
+        0.0
+    };
+    if confidence < cfg.min_confidence {
+        return PupilObs::none(
+            glint_list,
+            format!("confidence {confidence:.2} below {}", cfg.min_confidence),
+        );
+    }
+    PupilObs {
+        ellipse: Some(e),
+        confidence,
+        glints: glint_list,
+        coarse: Some(centre),
+        rejected: None,
+    }
+}
+
+/// The 4-connected region darker than `thr` grown from the darkest pixel
+/// within `seed_r` of `c` (and at most `max_r` from it): centroid and
+/// equivalent radius.
+fn dark_region(
+    img: &Gray,
+    c: [f64; 2],
+    seed_r: f64,
+    max_r: f64,
+    thr: f32,
+) -> Option<([f64; 2], f64)> {
+    let (w, h) = (img.width, img.height);
+    let mut seed = None;
+    let mut best = f32::INFINITY;
+    let r = seed_r.ceil() as isize;
+    for dy in -r..=r {
+        for dx in -r..=r {
+            if ((dx * dx + dy * dy) as f64).sqrt() > seed_r {
+                continue;
+            }
+            let (x, y) = (c[0].round() as isize + dx, c[1].round() as isize + dy);
+            if x >= 0 && y >= 0 && (x as usize) < w && (y as usize) < h {
+                let v = img.at(x as usize, y as usize);
+                if v < best {
+                    best = v;
+                    seed = Some((x as usize, y as usize));
+                }
+            }
+        }
+    }
+    let (sx0, sy0) = seed?;
+    if best >= thr {
+        return None;
+    }
+    let mut seen = vec![false; w * h];
+    let mut stack = vec![(sx0, sy0)];
+    seen[sy0 * w + sx0] = true;
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
+    while let Some((x, y)) = stack.pop() {
+        sx += x as f64;
+        sy += y as f64;
+        n += 1.0;
+        for (nx, ny) in [
+            (x.wrapping_sub(1), y),
+            (x + 1, y),
+            (x, y.wrapping_sub(1)),
+            (x, y + 1),
+        ] {
+            if nx >= w || ny >= h || seen[ny * w + nx] {
+                continue;
+            }
+            if (nx as f64 - c[0]).hypot(ny as f64 - c[1]) > max_r {
+                continue;
+            }
+            // Grow only through pixels whose 2-px cross is dark too, so thin
+            // dark lashes and lid shadows do not join the pupil.
+            let dark = |x: isize, y: isize| {
+                x < 0
+                    || y < 0
+                    || x >= w as isize
+                    || y >= h as isize
+                    || img.at(x as usize, y as usize) < thr
+            };
+            let (ix, iy) = (nx as isize, ny as isize);
+            if img.at(nx, ny) < thr
+                && dark(ix - 2, iy)
+                && dark(ix + 2, iy)
+                && dark(ix, iy - 2)
+                && dark(ix, iy + 2)
+            {
+                seen[ny * w + nx] = true;
+                stack.push((nx, ny));
+            }
+        }
+    }
+    // The erosion took about 2 px off the radius.
+    Some(([sx / n, sy / n], (n / std::f64::consts::PI).sqrt() + 2.0))
+}
+
+fn sm_mag(gx: &[f32], gy: &[f32], w: usize, x: f64, y: f64) -> f64 {
+    let (xi, yi) = (x.round() as usize, y.round() as usize);
+    let i = yi * w + xi;
+    if i >= gx.len() {
+        return 0.0;
+    }
+    ((gx[i] * gx[i] + gy[i] * gy[i]) as f64).sqrt()
+}
+
+fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64 {
+    let mut v = Vec::new();
+    let r1i = r1.ceil() as isize;
+    for dy in -r1i..=r1i {
+        for dx in -r1i..=r1i {
+            let d = ((dx * dx + dy * dy) as f64).sqrt();
+            if d < r0 || d > r1 {
+                continue;
+            }
+            let (x, y) = (c[0].round() as isize + dx, c[1].round() as isize + dy);
+            if x >= 0 && y >= 0 && (x as usize) < img.width && (y as usize) < img.height {
+                v.push(img.at(x as usize, y as usize) as f64);
+            }
+        }
+    }
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_unstable_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q) as usize]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn disc_image(cx: f64, cy: f64, r: f64) -> Gray {
+        let (w, h) = (200, 160);
+        let mut d = vec![0.6f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                // Anti-aliased dark disc by 4x4 supersampling.
+                let mut c = 0.0;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let (px, py) = (
+                            x as f64 + (sx as f64 + 0.5) / 4.0 - 0.5,
+                            y as f64 + (sy as f64 + 0.5) / 4.0 - 0.5,
+                        );
+                        if (px - cx).hypot(py - cy) < r {
+                            c += 1.0;
+                        }
+                    }
+                }
+                d[y * w + x] = 0.6 - 0.55 * (c / 16.0) as f32;
+            }
+        }
+        Gray::new(w, h, d).expect("size")
+    }
+
+    #[test]
+    fn finds_a_dark_disc_to_a_tenth_of_a_pixel() {
+        for (cx, cy, r) in [(100.3, 80.6, 20.0), (60.8, 70.2, 9.0), (140.1, 90.9, 30.0)] {
+            let o = detect(&disc_image(cx, cy, r), &PupilConfig::default());
+            let e = o
+                .ellipse
+                .unwrap_or_else(|| panic!("no pupil at {cx},{cy}: {:?}", o.rejected));
+            assert!((e.cx - cx).hypot(e.cy - cy) < 0.1, "{e:?} vs {cx},{cy}");
+            assert!((e.a - r).abs() < 0.3 && (e.b - r).abs() < 0.3, "{e:?}");
+            assert!(o.confidence > 0.8);
+        }
+    }
+
+    #[test]
+    fn flat_and_random_images_have_no_pupil() {
+        for v in [0.0f32, 1.0, 0.5] {
+            let o = detect(
+                &Gray::new(64, 64, vec![v; 64 * 64]).expect("size"),
+                &PupilConfig::default(),
+            );
+            assert!(o.ellipse.is_none() && o.confidence == 0.0);
+        }
+        let mut rng = Rng::new(5);
+        for _ in 0..50 {
+            let (w, h) = (
+                32 + (rng.next_u64() % 200) as usize,
+                32 + (rng.next_u64() % 200) as usize,
+            );
+            let d: Vec<f32> = (0..w * h).map(|_| rng.f64() as f32).collect();
+            let o = detect(&Gray::new(w, h, d).expect("size"), &PupilConfig::default());
+            assert!(
+                o.ellipse.is_none() && o.confidence == 0.0,
+                "random {w}x{h}: {o:?}"
+            );
+        }
+    }
+}

@@ -1,0 +1,137 @@
+//! The pupil detector on rendered near-eye frames, scored against the
+//! analytic refracted pupil centre (fixed seeds), and on files via the CLI.
+
+use gazegrasp::eye::image::Gray;
+use gazegrasp::eye::pupil::{detect, PupilConfig};
+use gazegrasp::render::eye::{EyeParams, EyeState};
+use gazegrasp::render::near_eye::NearEyeSettings;
+use gazegrasp::render::rig::Rig;
+use gazegrasp::render::Renderer;
+use gazegrasp::rng::Rng;
+use nalgebra::{Point3, Vector3};
+use std::process::Command;
+
+#[test]
+fn pupil_centres_on_rendered_frames_are_sub_pixel_and_blinks_are_rejected() {
+    let rig = Rig::default_rig().expect("rig");
+    let mut r = Renderer::new().expect("the pupil tests render frames and need a GPU adapter");
+    let mut rng = Rng::new(9);
+    let (mut errs, mut open, mut blinks, mut rejected) = (Vec::new(), 0, 0, 0);
+    for k in 0..60 {
+        let (side, c, cams) = &rig.eyes[k % 2];
+        let (_, cam) = &cams[(k / 2) % 2];
+        let mut p = EyeParams::sample(&mut rng);
+        let blink = rng.f64() < 0.15;
+        if blink {
+            p.openness = rng.range(0.0, 0.1);
+        }
+        let (yaw, pitch) = (
+            rng.range(-30f64, 30.0).to_radians(),
+            rng.range(-30f64, 30.0).to_radians(),
+        );
+        let target = c + Vector3::new(
+            yaw.cos() * pitch.cos(),
+            yaw.sin() * pitch.cos(),
+            pitch.sin(),
+        ) * 0.6;
+        let eye = EyeState::looking_at(p, *c, *side, &Point3::from(target));
+        let img = r
+            .render_near_eye(
+                cam,
+                &eye,
+                &NearEyeSettings {
+                    noise_seed: k as u32,
+                    ..Default::default()
+                },
+            )
+            .expect("render");
+        let g = Gray::from_u8(img.width as usize, img.height as usize, &img.to_u8()).expect("size");
+        let o = detect(&g, &PupilConfig::default());
+        if eye.is_blink() {
+            blinks += 1;
+            if o.ellipse.is_none() && o.confidence == 0.0 {
+                rejected += 1;
+            }
+            continue;
+        }
+        let truth = cam.apparent_pupil(&eye).expect("outline");
+        if truth.occluded_fraction > 0.3 {
+            continue;
+        }
+        open += 1;
+        if let Some(e) = o.ellipse {
+            errs.push((e.cx - truth.center_px[0]).hypot(e.cy - truth.center_px[1]));
+        }
+    }
+    errs.sort_by(f64::total_cmp);
+    let within_5 = errs.iter().filter(|&&e| e < 5.0).count() as f64 / open as f64;
+    let median = errs[errs.len() / 2];
+    eprintln!("open {open}, found {}, within 5 px {within_5:.3}, median {median:.3} px, blinks {blinks} rejected {rejected}", errs.len());
+    assert!(open >= 25 && blinks >= 5);
+    assert!(median < 0.3, "median pupil error {median:.3} px");
+    assert!(
+        within_5 >= 0.8,
+        "only {within_5:.3} of open frames within 5 px"
+    );
+    assert_eq!(rejected, blinks, "a blink frame reported a pupil");
+}
+
+#[test]
+fn pupil_command_reads_files_and_rejects_bad_ones() {
+    let d = std::env::temp_dir().join(format!("gazegrasp-pupil-{}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("dir");
+    // A dark disc on grey, as an 8-bit colour PNG, and a black JPEG.
+    let (w, h) = (160u32, 120u32);
+    let disc = image::RgbImage::from_fn(w, h, |x, y| {
+        let v = if (x as f64 - 80.4).hypot(y as f64 - 60.2) < 15.0 {
+            20
+        } else {
+            150
+        };
+        image::Rgb([v, v, v])
+    });
+    disc.save(d.join("disc.png")).expect("png");
+    image::GrayImage::from_pixel(64, 64, image::Luma([0]))
+        .save(d.join("black.jpg"))
+        .expect("jpg");
+    std::fs::write(d.join("broken.png"), b"not a png").expect("write");
+    let out = d.join("out.json");
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_gazegrasp"))
+            .args(args)
+            .output()
+            .expect("runs")
+    };
+    let o = run(&[
+        "pupil",
+        d.join("disc.png").to_str().expect("utf8"),
+        d.join("black.jpg").to_str().expect("utf8"),
+        "--json",
+        out.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).expect("json")).expect("json");
+    let c = &v["images"][0]["center"];
+    assert!(
+        (c[0].as_f64().expect("x") - 80.4).abs() < 0.5
+            && (c[1].as_f64().expect("y") - 60.2).abs() < 0.5,
+        "{c}"
+    );
+    assert_eq!(v["images"][1]["confidence"], 0.0);
+    assert!(v["images"][1]["ellipse"].is_null());
+    let o = run(&["pupil", d.join("broken.png").to_str().expect("utf8")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        err.contains("broken.png") && !err.contains("panicked"),
+        "{err}"
+    );
+    let tiny = d.join("tiny.png");
+    image::GrayImage::from_pixel(8, 8, image::Luma([0]))
+        .save(&tiny)
+        .expect("png");
+    let o = run(&["pupil", tiny.to_str().expect("utf8")]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("8x8"));
+}
