@@ -18,10 +18,11 @@ fn sources(dir: &Path, out: &mut Vec<(String, String)>) {
 }
 
 #[test]
-fn robot_code_does_not_depend_on_the_simulator_or_evaluation() {
+fn robot_and_eye_code_do_not_depend_on_the_simulator_or_evaluation() {
     let mut files = Vec::new();
     sources(Path::new("src/robot"), &mut files);
-    assert!(files.len() >= 5);
+    sources(Path::new("src/eye"), &mut files);
+    assert!(files.len() >= 8);
     for (path, text) in files {
         for (n, line) in text.lines().enumerate() {
             let code = line.split("//").next().unwrap_or("");

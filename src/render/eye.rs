@@ -330,22 +330,7 @@ impl EyeCamera {
             // Sign of the cross product's component along the plane normal.
             Some(rd.cross(&to_q).dot(&oc.cross(&e2)))
         };
-        let (mut lo, mut hi) = (-0.2f64, 1.3f64);
-        let (mut flo, fhi) = (residual(lo)?, residual(hi)?);
-        if flo * fhi > 0.0 {
-            return None;
-        }
-        for _ in 0..60 {
-            let mid = 0.5 * (lo + hi);
-            let fm = residual(mid)?;
-            if (fm > 0.0) == (flo > 0.0) {
-                lo = mid;
-                flo = fm;
-            } else {
-                hi = mid;
-            }
-        }
-        let th = 0.5 * (lo + hi);
+        let th = bisect(|t| residual(t).unwrap_or(f64::NAN), -0.2, 1.3)?;
         let s = c + (oc * th.cos() + e2 * th.sin()) * r;
         self.project(&s).map(|px| (s, px))
     }
@@ -417,19 +402,9 @@ impl EyeCamera {
                 // Reflection: the angles to O and L about n are equal.
                 n.dot(&to_o) - n.dot(&to_l)
             };
-            let (mut lo, mut hi) = (0.0, gamma);
-            let mut flo = residual(lo);
-            for _ in 0..60 {
-                let mid = 0.5 * (lo + hi);
-                let fm = residual(mid);
-                if (fm > 0.0) == (flo > 0.0) {
-                    lo = mid;
-                    flo = fm;
-                } else {
-                    hi = mid;
-                }
-            }
-            let th = 0.5 * (lo + hi);
+            let Some(th) = bisect(residual, 0.0, gamma) else {
+                continue;
+            };
             let s = c + (a * th.cos() + e2 * th.sin()) * r;
             let on_cap = (s - eye.center).norm() >= eye.params.eyeball_radius_m;
             let visible = on_cap && eye.visible_from(&o, &s) && !eye.is_blink();
@@ -444,6 +419,28 @@ impl EyeCamera {
         }
         out
     }
+}
+
+/// A root of `f` in [lo, hi] by 60 bisections, given a sign change there.
+fn bisect(f: impl Fn(f64) -> f64, mut lo: f64, mut hi: f64) -> Option<f64> {
+    let mut flo = f(lo);
+    if !flo.is_finite() || flo * f(hi) > 0.0 {
+        return None;
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        let fm = f(mid);
+        if !fm.is_finite() {
+            return None;
+        }
+        if (fm > 0.0) == (flo > 0.0) {
+            lo = mid;
+            flo = fm;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(0.5 * (lo + hi))
 }
 
 /// Centroid and signed area of a polygon.

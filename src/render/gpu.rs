@@ -651,23 +651,27 @@ impl Renderer {
     }
 }
 
-/// Waits for submitted work and map callbacks.
-pub(super) fn wait_for_map(device: &wgpu::Device) -> Result<(), RenderError> {
+/// Maps `buffer` for reading and waits until it is mapped (after the work
+/// submitted before it).
+pub(super) fn map_blocking(
+    device: &wgpu::Device,
+    buffer: &wgpu::Buffer,
+) -> Result<(), RenderError> {
+    let err = |e: String| RenderError::Readback(e);
+    let (tx, rx) = std::sync::mpsc::channel();
+    buffer.map_async(wgpu::MapMode::Read, .., move |r| {
+        let _ = tx.send(r);
+    });
     device
         .poll(wgpu::PollType::wait_indefinitely())
-        .map(|_| ())
-        .map_err(|e| RenderError::Readback(e.to_string()))
+        .map_err(|e| err(e.to_string()))?;
+    rx.recv()
+        .map_err(|e| err(e.to_string()))?
+        .map_err(|e| err(e.to_string()))
 }
 
 fn read_back(device: &wgpu::Device, t: &Targets) -> Result<Frame, RenderError> {
-    let (tx, rx) = std::sync::mpsc::channel();
-    t.readback.map_async(wgpu::MapMode::Read, .., move |r| {
-        let _ = tx.send(r);
-    });
-    wait_for_map(device)?;
-    rx.recv()
-        .map_err(|e| RenderError::Readback(e.to_string()))?
-        .map_err(|e| RenderError::Readback(e.to_string()))?;
+    map_blocking(device, &t.readback)?;
     let (w, h, row) = (t.width as usize, t.height as usize, t.padded_row as usize);
     let frame = {
         let data = t

@@ -321,14 +321,7 @@ impl Renderer {
             },
         );
         queue.submit([enc.finish()]);
-        let (tx, rx) = std::sync::mpsc::channel();
-        readback.map_async(wgpu::MapMode::Read, .., move |r| {
-            let _ = tx.send(r);
-        });
-        super::gpu::wait_for_map(&device)?;
-        rx.recv()
-            .map_err(|e| RenderError::Readback(e.to_string()))?
-            .map_err(|e| RenderError::Readback(e.to_string()))?;
+        super::gpu::map_blocking(&device, readback)?;
         let img = {
             let data = readback
                 .get_mapped_range(..)

@@ -2,7 +2,7 @@
 //! from a URDF with `urdf-rs` and checked before anything uses it.
 //!
 //! This is the kinematic and dynamic model a real controller also has (it is
-//! not ground truth about the world): the simulator builds its multibody from
+//! not the simulator's knowledge of the world): the simulator builds its multibody from
 //! it and the kinematics solver builds its chain from it.
 
 use crate::math::{pose_xyz_rpy, Pose};
