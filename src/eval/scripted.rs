@@ -276,13 +276,10 @@ pub fn pick_one(
         return result;
     }
     let z_hold = arm.world.object_com(index).z;
-    let tcp_hold = Motion::new(&mut arm, &chain, motion.clone())
-        .commanded_tcp()
-        .map(|p| p.translation.z)
-        .unwrap_or(0.0);
-    let mut m = Motion::new(&mut arm, &chain, motion.clone());
-    let _ = m.hold(criteria.hold_s);
-    let _ = tcp_hold;
+    if let Err(e) = Motion::new(&mut arm, &chain, motion.clone()).hold(criteria.hold_s) {
+        result.failure = Some(format!("motion: {e}"));
+        return result;
+    }
     let z1 = arm.world.object_com(index).z;
     let c = arm.world.contacts(index);
     result.lifted_m = z1 - z0;

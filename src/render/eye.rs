@@ -356,7 +356,7 @@ impl EyeCamera {
             }
             outline.push(px);
         }
-        let (cx, cy, area) = polygon_centroid(&outline);
+        let (cx, cy, _area) = polygon_centroid(&outline);
         let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
         for p in &outline {
             let (dx, dy) = (p[0] - cx, p[1] - cy);
@@ -371,7 +371,6 @@ impl EyeCamera {
         let disc = (0.25 * tr * tr - det).max(0.0).sqrt();
         let (l1, l2) = (0.5 * tr + disc, 0.5 * tr - disc);
         // For points spread evenly on an ellipse the variance is a^2 / 2.
-        let _ = area;
         Some(ApparentPupil {
             center_px: [cx, cy],
             semi_axes_px: [(2.0 * l1).sqrt(), (2.0 * l2.max(0.0)).sqrt()],

@@ -454,7 +454,7 @@ impl SimWorld {
                 } else {
                     pair.collider1
                 };
-                let f = pair.total_impulse_magnitude() as f64 / dt;
+                let f = pair.total_impulse().length() as f64 / dt;
                 if self.robot.finger_colliders[0].contains(&other) {
                     r.left_finger_n += f;
                 } else if self.robot.finger_colliders[1].contains(&other) {
