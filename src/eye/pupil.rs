@@ -267,10 +267,20 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         );
     }
     let dark_thr = d0 + 0.25 * (d1 - d0);
-    let Some((centre, r0)) = dark_region(&sm, coarse, cfg.min_radius_px, region, dark_thr as f32)
+    let Some((centre, r0, prior)) =
+        dark_region(&sm, coarse, cfg.min_radius_px, region, dark_thr as f32)
     else {
         return PupilObs::none(glint_list, format!("no dark region at {coarse:?}"));
     };
+    if prior.b < cfg.min_radius_px * 0.8 || prior.a > 2.5 * prior.b {
+        return PupilObs::none(
+            glint_list,
+            format!(
+                "dark region at {centre:?} is not pupil-shaped ({:.1} x {:.1} px)",
+                prior.a, prior.b
+            ),
+        );
+    }
     if r0 < cfg.min_radius_px * 0.5 {
         return PupilObs::none(
             glint_list,
@@ -324,7 +334,14 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             // the dark pupil on the inner side and brighter iris outside.
             let (dx, dy) = (px - centre[0], py - centre[1]);
             let r = (dx * dx + dy * dy).sqrt();
-            if r < r0 * 0.6 || r > r0 * 1.5 {
+            // Near the outline of the dark region's moment ellipse.
+            let (ca, sa) = (prior.angle_rad.cos(), prior.angle_rad.sin());
+            let (u, v) = (
+                (dx * ca + dy * sa) / prior.a,
+                (-dx * sa + dy * ca) / prior.b.max(1.0),
+            );
+            let rho = (u * u + v * v).sqrt();
+            if !(0.75..=1.3).contains(&rho) {
                 continue;
             }
             if (ux * dx + uy * dy) < 0.5 * r {
@@ -421,7 +438,7 @@ fn dark_region(
     seed_r: f64,
     max_r: f64,
     thr: f32,
-) -> Option<([f64; 2], f64)> {
+) -> Option<([f64; 2], f64, Ellipse)> {
     let (w, h) = (img.width, img.height);
     let mut seed = None;
     let mut best = f32::INFINITY;
@@ -449,9 +466,14 @@ fn dark_region(
     let mut stack = vec![(sx0, sy0)];
     seen[sy0 * w + sx0] = true;
     let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
+    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
     while let Some((x, y)) = stack.pop() {
-        sx += x as f64;
-        sy += y as f64;
+        let (fx, fy) = (x as f64, y as f64);
+        sx += fx;
+        sy += fy;
+        sxx += fx * fx;
+        syy += fy * fy;
+        sxy += fx * fy;
         n += 1.0;
         for (nx, ny) in [
             (x.wrapping_sub(1), y),
@@ -486,8 +508,21 @@ fn dark_region(
             }
         }
     }
-    // The erosion took about 2 px off the radius.
-    Some(([sx / n, sy / n], (n / std::f64::consts::PI).sqrt() + 2.0))
+    // The region's second moments give its ellipse (for a filled ellipse
+    // the variance along an axis is a^2 / 4); the erosion took about 2 px off.
+    let (mx, my) = (sx / n, sy / n);
+    let (vxx, vyy, vxy) = (sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my);
+    let tr = vxx + vyy;
+    let disc = (0.25 * tr * tr - (vxx * vyy - vxy * vxy)).max(0.0).sqrt();
+    let (l1, l2) = (0.5 * tr + disc, (0.5 * tr - disc).max(0.0));
+    let moments = Ellipse {
+        cx: mx,
+        cy: my,
+        a: 2.0 * l1.sqrt() + 2.0,
+        b: 2.0 * l2.sqrt() + 2.0,
+        angle_rad: 0.5 * (2.0 * vxy).atan2(vxx - vyy),
+    };
+    Some(([mx, my], (n / std::f64::consts::PI).sqrt() + 2.0, moments))
 }
 
 fn sm_mag(gx: &[f32], gy: &[f32], w: usize, x: f64, y: f64) -> f64 {
