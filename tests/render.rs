@@ -310,3 +310,47 @@ fn near_eye_image_matches_the_golden_image() {
     let rgba: Vec<u8> = img.to_u8().iter().flat_map(|&v| [v, v, v, 255]).collect();
     check_golden("eye_left_nasal", img.width, img.height, &rgba);
 }
+
+#[test]
+fn raw_depth_stream_shows_the_invalid_band_on_the_left() {
+    let scene = Scene::from_str("name='plane'\n", Path::new("plane.toml"), None).expect("scene");
+    let world = SimWorld::new(&scene, RobotModel::panda(), SimConfig::default()).expect("world");
+    let table: Vec<_> = SceneMeshes::new(&scene, &world)
+        .instances(&world)
+        .into_iter()
+        .filter(|i| i.id == TABLE_ID)
+        .collect();
+    let z = 0.4;
+    let k = Intrinsics::from_hfov(848, 480, 87.0);
+    let cam = Camera {
+        intrinsics: k,
+        world_from_camera: look_at(&Point3::new(0.5, 0.0, z), &Point3::new(0.5001, 0.0, 0.0))
+            .expect("pose"),
+    };
+    let f = renderer()
+        .render(&cam, &table, &light(&scene))
+        .expect("render");
+    let dm = DepthModel {
+        edge_dropout: 0.0,
+        ..DepthModel::default()
+    };
+    let mm = dm.apply(
+        &f.depth_m,
+        848,
+        480,
+        k.fx,
+        k.cx,
+        &f.ids,
+        |_| Default::default(),
+        1,
+    );
+    // The right imager, 50 mm to the right, cannot see the first f * B / Z columns.
+    let band = (k.fx * dm.baseline_m / z).round() as usize;
+    let row = &mm[240 * 848..241 * 848];
+    let first = row.iter().position(|&d| d > 0).expect("depth somewhere");
+    assert!(
+        (first as i64 - band as i64).abs() <= 2,
+        "band ends at {first}, expected {band}"
+    );
+    assert!(row[band + 5..].iter().all(|&d| d > 0));
+}

@@ -8,7 +8,8 @@ use crate::render::near_eye::NearEyeSettings;
 use crate::render::output::{depth_vis, write_rgba, write_u16};
 use crate::render::rig::Rig;
 use crate::render::scene::{
-    check_camera_clear, hand_camera, light, scene_camera, SceneMeshes, ROBOT_ID_BASE, TABLE_ID,
+    check_camera_clear, hand_camera, hand_depth_camera, light, scene_camera, SceneMeshes,
+    ROBOT_ID_BASE, TABLE_ID,
 };
 use crate::render::{Intrinsics, Renderer};
 use crate::rng::Rng;
@@ -57,6 +58,8 @@ struct Truth {
     seed: u64,
     adapter: String,
     hand_camera: CameraJson,
+    /// The raw depth stream (`depth_raw.png`): the left IR imager.
+    depth_camera: CameraJson,
     scene_camera: CameraJson,
     /// Ids in `ids.png` and `scene_ids.png`: 0 nothing, objects as listed,
     /// the table, robot links from `robot_id_base` in link order.
@@ -149,6 +152,21 @@ pub fn write(
         material_of,
         seed,
     );
+    // The raw depth stream in the left imager's frame, where the band along
+    // the left edge shows.
+    let raw = hand_depth_camera(&world);
+    let raw_frame = renderer.render(&raw, &instances, &light)?;
+    let rk = raw.intrinsics;
+    let raw_mm = model_d.apply(
+        &raw_frame.depth_m,
+        rk.width as usize,
+        rk.height as usize,
+        rk.fx,
+        rk.cx,
+        &raw_frame.ids,
+        material_of,
+        seed ^ 0x5eed,
+    );
     let head_frame = renderer.render(&head, &instances, &light)?;
     let mut written = Vec::new();
     let mut put = |name: &str| {
@@ -163,6 +181,13 @@ pub fn write(
         k.width,
         k.height,
         &depth_vis(&depth_mm),
+    )?;
+    write_u16(&put("depth_raw.png"), rk.width, rk.height, &raw_mm)?;
+    write_rgba(
+        &put("depth_raw_vis.png"),
+        rk.width,
+        rk.height,
+        &depth_vis(&raw_mm),
     )?;
     let ids16: Vec<u16> = frame
         .ids
@@ -245,6 +270,7 @@ pub fn write(
         seed,
         adapter: format!("{} ({})", renderer.adapter_name, renderer.backend),
         hand_camera: cam(&hand),
+        depth_camera: cam(&raw),
         scene_camera: cam(&head),
         objects: world
             .objects

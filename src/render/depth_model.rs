@@ -49,8 +49,9 @@ impl DepthModel {
         z_m * z_m * self.subpixel / (self.depth_focal_px * self.baseline_m)
     }
 
-    /// Applies the artefacts to `depth_m` (row-major, 0 = no depth) seen with
-    /// colour focal length `fx` and principal point `cx`; `material_of` gives
+    /// Applies the artefacts to `depth_m` (row-major, 0 = no depth) seen by a
+    /// camera with focal length `fx` and principal point `cx` (the colour
+    /// camera for aligned depth, the left imager for the raw stream); `material_of` gives
     /// each pixel's material from its instance id. Returns millimetres. The
     /// noise of each row comes from `seed` and the row alone, so the result
     /// does not depend on how many threads share the work.

@@ -151,6 +151,16 @@ pub fn hand_camera(world: &SimWorld) -> Camera {
     }
 }
 
+/// The D435i's depth origin (its left IR imager): 15 mm to the left of the
+/// colour camera, 848x480 over 87 deg, as the raw (unaligned) depth stream.
+pub fn hand_depth_camera(world: &SimWorld) -> Camera {
+    let colour = hand_camera(world);
+    Camera {
+        intrinsics: Intrinsics::from_hfov(848, 480, 87.0),
+        world_from_camera: colour.world_from_camera * Translation3::new(-0.015, 0.0, 0.0),
+    }
+}
+
 /// The head's scene camera of `rig`, with the head where the scene puts it.
 pub fn scene_camera(scene: &Scene, rig: &super::rig::Rig) -> Camera {
     Camera {
