@@ -2,5 +2,6 @@
 //! (and, later, calibrations) only, never the simulator.
 
 pub mod ellipse;
+pub mod gaze;
 pub mod image;
 pub mod pupil;

@@ -1,0 +1,133 @@
+//! 3D eye geometry from two calibrated near-eye cameras: the optical axis
+//! as the paper computes it (equations 1-3: back-projected pupil and glint
+//! rays span a plane per camera through the optical axis, refraction
+//! ignored; the axis is n1 x n2), and the cornea centre from the glint rays
+//! (Guestrin and Eizenman 2006: with two LEDs the centre lies on a line
+//! through each camera; two cameras intersect those lines).
+
+use crate::math::Pose;
+use nalgebra::{Point3, Unit, Vector3};
+
+/// A near-eye camera's calibration: pinhole intrinsics, its pose in the head
+/// frame (optical frame: z forward, x right, y down) and the LEDs it lights.
+#[derive(Clone, Debug)]
+pub struct EyeCameraCalib {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub head_from_camera: Pose,
+    pub leds_head: Vec<Point3<f64>>,
+}
+
+impl EyeCameraCalib {
+    pub fn center(&self) -> Point3<f64> {
+        Point3::from(self.head_from_camera.translation.vector)
+    }
+
+    /// The unit ray through pixel `px`, in the head frame (equations 1-2).
+    pub fn ray(&self, px: [f64; 2]) -> Vector3<f64> {
+        let d = Vector3::new(
+            (px[0] - self.cx) / self.fx,
+            (px[1] - self.cy) / self.fy,
+            1.0,
+        );
+        (self.head_from_camera.rotation * d).normalize()
+    }
+}
+
+/// The optical axis from each camera's pupil centre and one glint (pixels),
+/// pointing out of the eye (away from the head, +x). `None` if the planes are
+/// parallel.
+pub fn optical_axis_paper(
+    cams: [&EyeCameraCalib; 2],
+    pupils: [[f64; 2]; 2],
+    glints: [[f64; 2]; 2],
+) -> Option<Unit<Vector3<f64>>> {
+    let n: Vec<Vector3<f64>> = (0..2)
+        .map(|i| cams[i].ray(pupils[i]).cross(&cams[i].ray(glints[i])))
+        .collect();
+    let a = n[0].cross(&n[1]);
+    let a = Unit::try_new(a, 1e-12)?;
+    Some(if a.x < 0.0 { -a } else { a })
+}
+
+/// The cornea centre from glints of at least two LEDs in each of two cameras:
+/// per camera the line o + t b with b = [(l1-o) x (u1-o)] x [(l2-o) x (u2-o)],
+/// then the point closest to both lines. `glints[c][k]` is the image of LED k
+/// of camera `c`'s calibration, where seen.
+pub fn cornea_center(
+    cams: [&EyeCameraCalib; 2],
+    glints: [&[Option<[f64; 2]>]; 2],
+) -> Option<Point3<f64>> {
+    let mut lines = Vec::new();
+    for c in 0..2 {
+        let o = cams[c].center();
+        let planes: Vec<Vector3<f64>> = cams[c]
+            .leds_head
+            .iter()
+            .zip(glints[c])
+            .filter_map(|(l, g)| g.map(|g| (l - o).cross(&cams[c].ray(g))))
+            .filter_map(|n| n.try_normalize(1e-12))
+            .collect();
+        if planes.len() < 2 {
+            return None;
+        }
+        // The best-conditioned pair of planes.
+        let mut best: Option<Vector3<f64>> = None;
+        for i in 0..planes.len() {
+            for j in (i + 1)..planes.len() {
+                let b = planes[i].cross(&planes[j]);
+                if best.map(|v| b.norm() > v.norm()).unwrap_or(true) {
+                    best = Some(b);
+                }
+            }
+        }
+        let mut b = best?.try_normalize(1e-9)?;
+        // Towards the eye: the same side as the camera's optical axis.
+        if b.dot(&(cams[c].head_from_camera.rotation * Vector3::z())) < 0.0 {
+            b = -b;
+        }
+        lines.push((o, b));
+    }
+    closest_point(lines[0], lines[1])
+}
+
+/// Midpoint of the shortest segment between two lines.
+fn closest_point(
+    (p1, d1): (Point3<f64>, Vector3<f64>),
+    (p2, d2): (Point3<f64>, Vector3<f64>),
+) -> Option<Point3<f64>> {
+    let w = p1 - p2;
+    let (a, b, c, d, e) = (
+        d1.dot(&d1),
+        d1.dot(&d2),
+        d2.dot(&d2),
+        d1.dot(&w),
+        d2.dot(&w),
+    );
+    let den = a * c - b * b;
+    if den.abs() < 1e-12 {
+        return None;
+    }
+    let s = (b * e - c * d) / den;
+    let t = (a * e - b * d) / den;
+    Some(Point3::from(
+        (p1.coords + d1 * s + p2.coords + d2 * t) * 0.5,
+    ))
+}
+
+/// The optical axis as in `optical_axis_paper`, but with each plane through
+/// the camera, the cornea centre `c` and the pupil ray: exact when the pupil
+/// is seen without refraction, so what remains is refraction's share.
+pub fn optical_axis_through_cornea(
+    cams: [&EyeCameraCalib; 2],
+    c: &Point3<f64>,
+    pupils: [[f64; 2]; 2],
+) -> Option<Unit<Vector3<f64>>> {
+    let n: Vec<Vector3<f64>> = (0..2)
+        .map(|i| (c - cams[i].center()).cross(&cams[i].ray(pupils[i])))
+        .collect();
+    let a = Unit::try_new(n[0].cross(&n[1]), 1e-15)?;
+    Some(if a.x < 0.0 { -a } else { a })
+}

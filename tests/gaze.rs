@@ -1,0 +1,139 @@
+//! 3D eye geometry from two cameras, fed with the analytic image positions of
+//! the modelled eye: what the paper's refraction-free model costs, and how
+//! well the glint rays locate the cornea centre.
+
+use gazegrasp::eye::gaze::{
+    cornea_center, optical_axis_paper, optical_axis_through_cornea, EyeCameraCalib,
+};
+use gazegrasp::render::eye::{EyeCamera, EyeParams, EyeState};
+use gazegrasp::render::rig::Rig;
+use nalgebra::{Point3, Vector3};
+
+fn calib(c: &EyeCamera) -> EyeCameraCalib {
+    EyeCameraCalib {
+        fx: c.intrinsics.fx,
+        fy: c.intrinsics.fy,
+        cx: c.intrinsics.cx,
+        cy: c.intrinsics.cy,
+        head_from_camera: c.head_from_camera,
+        leds_head: c.leds.clone(),
+    }
+}
+
+#[test]
+fn optical_axis_and_cornea_centre_from_two_cameras() {
+    let rig = Rig::default_rig().expect("rig");
+    let (mut axis_err, mut cornea_err, mut via_c) = (Vec::new(), Vec::new(), Vec::new());
+    for (side, centre, cams) in &rig.eyes {
+        let calibs: Vec<EyeCameraCalib> = cams.iter().map(|(_, c)| calib(c)).collect();
+        for yaw in [-20.0f64, -10.0, 0.0, 10.0, 20.0] {
+            for pitch in [-15.0f64, -5.0, 5.0, 15.0] {
+                let (y, p) = (yaw.to_radians(), pitch.to_radians());
+                let target =
+                    centre + Vector3::new(y.cos() * p.cos(), y.sin() * p.cos(), p.sin()) * 0.6;
+                let eye = EyeState::looking_at(
+                    EyeParams::default(),
+                    *centre,
+                    *side,
+                    &Point3::from(target),
+                );
+                // Pupil centres and, per camera, the glint of the LED nearest it.
+                let mut pupils = [[0.0; 2]; 2];
+                let mut near = [[0.0; 2]; 2];
+                let mut all: Vec<Vec<Option<[f64; 2]>>> = Vec::new();
+                let mut ok = true;
+                for (k, (_, cam)) in cams.iter().enumerate() {
+                    let Some(ap) = cam.apparent_pupil(&eye) else {
+                        ok = false;
+                        break;
+                    };
+                    pupils[k] = ap.center_px;
+                    let gl = cam.glints(&eye);
+                    let seen: Vec<Option<[f64; 2]>> = (0..cam.leds.len())
+                        .map(|i| {
+                            gl.iter()
+                                .find(|g| g.led == i && g.visible)
+                                .map(|g| g.image_px)
+                        })
+                        .collect();
+                    let o = Point3::from(cam.head_from_camera.translation.vector);
+                    let nearest =
+                        (0..cam.leds.len())
+                            .filter(|&i| seen[i].is_some())
+                            .min_by(|&a, &b| {
+                                (cam.leds[a] - o)
+                                    .norm()
+                                    .total_cmp(&(cam.leds[b] - o).norm())
+                            });
+                    match nearest {
+                        Some(i) => near[k] = seen[i].expect("seen"),
+                        None => ok = false,
+                    }
+                    all.push(seen);
+                }
+                if !ok {
+                    continue;
+                }
+                let axis =
+                    optical_axis_paper([&calibs[0], &calibs[1]], pupils, near).expect("axis");
+                axis_err.push(
+                    axis.dot(&eye.optical_axis)
+                        .clamp(-1.0, 1.0)
+                        .acos()
+                        .to_degrees(),
+                );
+                if let Some(c) = cornea_center([&calibs[0], &calibs[1]], [&all[0], &all[1]]) {
+                    cornea_err.push((c - eye.cornea_center()).norm() * 1e3);
+                    let a = optical_axis_through_cornea([&calibs[0], &calibs[1]], &c, pupils)
+                        .expect("axis");
+                    via_c.push(
+                        a.dot(&eye.optical_axis)
+                            .clamp(-1.0, 1.0)
+                            .acos()
+                            .to_degrees(),
+                    );
+                }
+            }
+        }
+    }
+    axis_err.sort_by(f64::total_cmp);
+    cornea_err.sort_by(f64::total_cmp);
+    via_c.sort_by(f64::total_cmp);
+    let med = |v: &[f64]| v[v.len() / 2];
+    eprintln!(
+        "through the cornea centre: median {:.2} deg, max {:.2} deg",
+        med(&via_c),
+        via_c[via_c.len() - 1]
+    );
+    eprintln!(
+        "paper-model optical axis: {} gazes, median {:.2} deg, max {:.2} deg; cornea centre: {} gazes, median {:.3} mm, max {:.3} mm",
+        axis_err.len(),
+        med(&axis_err),
+        axis_err[axis_err.len() - 1],
+        cornea_err.len(),
+        med(&cornea_err),
+        cornea_err[cornea_err.len() - 1]
+    );
+    assert!(axis_err.len() >= 30 && cornea_err.len() >= 30);
+    // Glint rays locate the cornea centre exactly (no refraction involved).
+    assert!(
+        med(&cornea_err) < 0.05,
+        "cornea centre off by {} mm",
+        med(&cornea_err)
+    );
+    // Planes through the cornea centre contain the refracted pupil ray (Snell
+    // keeps it in the plane through the sphere's centre), so this is close.
+    assert!(
+        med(&via_c) < 0.3,
+        "axis through the cornea centre off by {} deg",
+        med(&via_c)
+    );
+    // The paper's planes use a glint in place of the cornea centre, which is
+    // exact only for an LED on the camera's axis; with the rig's LEDs 10-16 mm
+    // from the cameras it costs about ten degrees.
+    assert!(
+        med(&axis_err) > 3.0 * med(&via_c) && med(&axis_err) < 30.0,
+        "paper-model axis off by {} deg",
+        med(&axis_err)
+    );
+}
