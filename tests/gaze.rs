@@ -3,7 +3,8 @@
 //! well the glint rays locate the cornea centre.
 
 use gazegrasp::eye::gaze::{
-    cornea_center, optical_axis_paper, optical_axis_through_cornea, EyeCameraCalib,
+    cornea_center, optical_axis_paper, optical_axis_refracted, optical_axis_through_cornea,
+    CorneaModel, EyeCameraCalib, Kappa,
 };
 use gazegrasp::render::eye::{EyeCamera, EyeParams, EyeState};
 use gazegrasp::render::rig::Rig;
@@ -23,7 +24,8 @@ fn calib(c: &EyeCamera) -> EyeCameraCalib {
 #[test]
 fn optical_axis_and_cornea_centre_from_two_cameras() {
     let rig = Rig::default_rig().expect("rig");
-    let (mut axis_err, mut cornea_err, mut via_c) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut axis_err, mut cornea_err, mut via_c, mut refr) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (side, centre, cams) in &rig.eyes {
         let calibs: Vec<EyeCameraCalib> = cams.iter().map(|(_, c)| calib(c)).collect();
         for yaw in [-20.0f64, -10.0, 0.0, 10.0, 20.0] {
@@ -86,6 +88,19 @@ fn optical_axis_and_cornea_centre_from_two_cameras() {
                     cornea_err.push((c - eye.cornea_center()).norm() * 1e3);
                     let a = optical_axis_through_cornea([&calibs[0], &calibs[1]], &c, pupils)
                         .expect("axis");
+                    let r = optical_axis_refracted(
+                        [&calibs[0], &calibs[1]],
+                        &c,
+                        pupils,
+                        &CorneaModel::default(),
+                    )
+                    .expect("refracted");
+                    refr.push(
+                        r.dot(&eye.optical_axis)
+                            .clamp(-1.0, 1.0)
+                            .acos()
+                            .to_degrees(),
+                    );
                     via_c.push(
                         a.dot(&eye.optical_axis)
                             .clamp(-1.0, 1.0)
@@ -99,6 +114,13 @@ fn optical_axis_and_cornea_centre_from_two_cameras() {
     axis_err.sort_by(f64::total_cmp);
     cornea_err.sort_by(f64::total_cmp);
     via_c.sort_by(f64::total_cmp);
+    refr.sort_by(f64::total_cmp);
+    eprintln!("with refraction (cornea centre to refracted pupil centre): median {:.3} deg, max {:.3} deg", refr[refr.len() / 2], refr[refr.len() - 1]);
+    assert!(
+        refr[refr.len() / 2] < 0.2,
+        "refraction-mode axis off by {} deg",
+        refr[refr.len() / 2]
+    );
     let med = |v: &[f64]| v[v.len() / 2];
     eprintln!(
         "through the cornea centre: median {:.2} deg, max {:.2} deg",
@@ -136,4 +158,44 @@ fn optical_axis_and_cornea_centre_from_two_cameras() {
         "paper-model axis off by {} deg",
         med(&axis_err)
     );
+}
+
+#[test]
+fn kappa_calibration_from_five_fixations_recovers_the_visual_axis() {
+    let rig = Rig::default_rig().expect("rig");
+    let (side, centre, _) = &rig.eyes[0];
+    let params = EyeParams {
+        kappa_alpha_deg: 4.2,
+        kappa_beta_deg: 1.8,
+        ..EyeParams::default()
+    };
+    let targets: Vec<Point3<f64>> = [
+        (0.0, 0.0),
+        (0.15, 0.1),
+        (-0.15, 0.1),
+        (0.15, -0.1),
+        (-0.15, -0.1),
+    ]
+    .iter()
+    .map(|&(y, z)| Point3::new(0.6, y + centre.y, z))
+    .collect();
+    let samples: Vec<_> = targets
+        .iter()
+        .map(|t| {
+            let e = EyeState::looking_at(params.clone(), *centre, *side, t);
+            (e.optical_axis.into_inner(), e.cornea_center(), *t)
+        })
+        .collect();
+    let k = Kappa::calibrate(&samples).expect("calibrates");
+    // A new target: the calibrated visual axis points at it.
+    let t = Point3::new(0.5, 0.05 + centre.y, -0.2);
+    let e = EyeState::looking_at(params, *centre, *side, &t);
+    let v = k.visual_axis(&e.optical_axis);
+    let err = v
+        .dot(&(t - e.cornea_center()).normalize())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    eprintln!("kappa {k:?}, error on a new target {err:.3} deg");
+    assert!(err < 0.3, "visual axis off by {err} deg");
 }

@@ -131,3 +131,143 @@ pub fn optical_axis_through_cornea(
     let a = Unit::try_new(n[0].cross(&n[1]), 1e-15)?;
     Some(if a.x < 0.0 { -a } else { a })
 }
+
+/// Snell refraction of unit `d` at unit normal `n` (against `d`), ratio n1/n2.
+fn refract(d: &Vector3<f64>, n: &Vector3<f64>, eta: f64) -> Option<Vector3<f64>> {
+    let cos_i = -n.dot(d);
+    let k = 1.0 - eta * eta * (1.0 - cos_i * cos_i);
+    (k >= 0.0).then(|| d * eta + n * (eta * cos_i - k.sqrt()))
+}
+
+/// Corneal model used by the refraction mode.
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
+pub struct CorneaModel {
+    pub radius_m: f64,
+    pub refractive_index: f64,
+}
+
+impl Default for CorneaModel {
+    fn default() -> Self {
+        CorneaModel {
+            radius_m: 0.0078,
+            refractive_index: 1.3375,
+        }
+    }
+}
+
+/// The pupil centre in 3D with refraction (after Guestrin and Eizenman): each
+/// camera's pupil ray is refracted where it enters the corneal sphere about
+/// `c`, and the two refracted rays meet at the pupil centre.
+pub fn pupil_center_refracted(
+    cams: [&EyeCameraCalib; 2],
+    c: &Point3<f64>,
+    pupils: [[f64; 2]; 2],
+    cornea: &CorneaModel,
+) -> Option<Point3<f64>> {
+    let mut rays = Vec::new();
+    for i in 0..2 {
+        let o = cams[i].center();
+        let d = cams[i].ray(pupils[i]);
+        // Entry point on the cornea sphere.
+        let oc = o - c;
+        let b = oc.dot(&d);
+        let disc = b * b - (oc.norm_squared() - cornea.radius_m * cornea.radius_m);
+        if disc < 0.0 {
+            return None;
+        }
+        let s = o + d * (-b - disc.sqrt());
+        let n = (s - c) / cornea.radius_m;
+        let r = refract(&d, &n, 1.0 / cornea.refractive_index)?;
+        rays.push((s, r));
+    }
+    closest_point(rays[0], rays[1])
+}
+
+/// The optical axis with refraction: from the cornea centre to the refracted
+/// pupil centre.
+pub fn optical_axis_refracted(
+    cams: [&EyeCameraCalib; 2],
+    c: &Point3<f64>,
+    pupils: [[f64; 2]; 2],
+    cornea: &CorneaModel,
+) -> Option<Unit<Vector3<f64>>> {
+    let p = pupil_center_refracted(cams, c, pupils, cornea)?;
+    Unit::try_new(p - c, 1e-9)
+}
+
+/// Horizontal and vertical angles between the optical and visual axes, found
+/// by a user fixating known targets.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Kappa {
+    /// Rotation about the head's z axis (deg).
+    pub alpha_deg: f64,
+    /// Rotation about the eye's horizontal axis (deg).
+    pub beta_deg: f64,
+}
+
+/// A rotation taking x onto `dir` with no roll (z stays up).
+fn frame_of(dir: &Vector3<f64>) -> nalgebra::UnitQuaternion<f64> {
+    let x = dir.normalize();
+    let y = Vector3::z()
+        .cross(&x)
+        .try_normalize(1e-9)
+        .unwrap_or(Vector3::y());
+    let z = x.cross(&y);
+    nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+        nalgebra::Matrix3::from_columns(&[x, y, z]),
+    ))
+}
+
+impl Kappa {
+    /// The visual axis for an optical axis (the same convention as the
+    /// modelled eye: kappa applied in the eye's own, roll-free frame).
+    pub fn visual_axis(&self, optical: &Vector3<f64>) -> Unit<Vector3<f64>> {
+        let k = nalgebra::UnitQuaternion::from_axis_angle(
+            &Vector3::z_axis(),
+            self.alpha_deg.to_radians(),
+        ) * nalgebra::UnitQuaternion::from_axis_angle(
+            &Vector3::y_axis(),
+            -self.beta_deg.to_radians(),
+        );
+        Unit::new_normalize(frame_of(optical) * (k * Vector3::x()))
+    }
+
+    /// Calibrates from fixations: per target, the measured optical axis, the
+    /// cornea centre and the target (head frame). Coarse grid, then a finer one.
+    pub fn calibrate(samples: &[(Vector3<f64>, Point3<f64>, Point3<f64>)]) -> Option<Kappa> {
+        if samples.len() < 2 {
+            return None;
+        }
+        let cost = |k: &Kappa| -> f64 {
+            samples
+                .iter()
+                .map(|(o, c, t)| {
+                    let v = k.visual_axis(o);
+                    let want = (t - c).normalize();
+                    v.dot(&want).clamp(-1.0, 1.0).acos().powi(2)
+                })
+                .sum()
+        };
+        let mut best = Kappa::default();
+        let mut step = 1.0;
+        let mut span = 10.0;
+        for _ in 0..4 {
+            let centre = best;
+            let n = (span / step) as i32;
+            for i in -n..=n {
+                for j in -n..=n {
+                    let k = Kappa {
+                        alpha_deg: centre.alpha_deg + i as f64 * step,
+                        beta_deg: centre.beta_deg + j as f64 * step,
+                    };
+                    if cost(&k) < cost(&best) {
+                        best = k;
+                    }
+                }
+            }
+            span = step * 2.0;
+            step /= 10.0;
+        }
+        Some(best)
+    }
+}
