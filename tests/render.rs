@@ -18,15 +18,21 @@ fn renderer() -> Renderer {
     Renderer::new().unwrap_or_else(|e| panic!("the render tests need a GPU adapter: {e}"))
 }
 
-#[test]
-fn depth_of_a_tilted_plane_matches_its_analytic_distance() {
+/// An empty scene's table, alone (no robot in view).
+fn table_only() -> (Scene, Vec<gazegrasp::render::Instance>) {
     let scene = Scene::from_str("name='plane'\n", Path::new("plane.toml"), None).expect("scene");
     let world = SimWorld::new(&scene, RobotModel::panda(), SimConfig::default()).expect("world");
-    let table: Vec<_> = SceneMeshes::new(&scene, &world)
+    let table = SceneMeshes::new(&scene, &world)
         .instances(&world)
         .into_iter()
         .filter(|i| i.id == TABLE_ID)
         .collect();
+    (scene, table)
+}
+
+#[test]
+fn depth_of_a_tilted_plane_matches_its_analytic_distance() {
+    let (scene, table) = table_only();
     let mut r = renderer();
     for (eye, target) in [
         (Point3::new(0.5, 0.0, 0.5), Point3::new(0.5001, 0.0, 0.0)),
@@ -313,13 +319,7 @@ fn near_eye_image_matches_the_golden_image() {
 
 #[test]
 fn raw_depth_stream_shows_the_invalid_band_on_the_left() {
-    let scene = Scene::from_str("name='plane'\n", Path::new("plane.toml"), None).expect("scene");
-    let world = SimWorld::new(&scene, RobotModel::panda(), SimConfig::default()).expect("world");
-    let table: Vec<_> = SceneMeshes::new(&scene, &world)
-        .instances(&world)
-        .into_iter()
-        .filter(|i| i.id == TABLE_ID)
-        .collect();
+    let (scene, table) = table_only();
     let z = 0.4;
     let k = Intrinsics::from_hfov(848, 480, 87.0);
     let cam = Camera {

@@ -14,7 +14,7 @@ pub mod output;
 pub mod rig;
 pub mod scene;
 
-pub use gpu::{Frame, RenderError, Renderer};
+pub use gpu::{Frame, Instance, RenderError, Renderer};
 
 use crate::math::Pose;
 use nalgebra::{Matrix4, Point3};
