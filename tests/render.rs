@@ -67,16 +67,7 @@ fn depth_of_a_tilted_plane_matches_its_analytic_distance() {
             edge_dropout: 0.0,
             ..DepthModel::default()
         };
-        let mm = dm.apply(
-            &f.depth_m,
-            k.width as usize,
-            k.height as usize,
-            k.fx,
-            k.cx,
-            &f.ids,
-            |_| Default::default(),
-            3,
-        );
+        let mm = dm.apply_to(&f, &k, |_| Default::default(), 3);
         let (mut n, mut sum, mut sum2, mut expect2) = (0.0, 0.0, 0.0, 0.0);
         let on_table = truth.iter().filter(|&&z| z > 0.0).count() as f64;
         for (i, &d) in mm.iter().enumerate() {
@@ -334,16 +325,7 @@ fn raw_depth_stream_shows_the_invalid_band_on_the_left() {
         edge_dropout: 0.0,
         ..DepthModel::default()
     };
-    let mm = dm.apply(
-        &f.depth_m,
-        848,
-        480,
-        k.fx,
-        k.cx,
-        &f.ids,
-        |_| Default::default(),
-        1,
-    );
+    let mm = dm.apply_to(&f, &k, |_| Default::default(), 1);
     // The right imager, 50 mm to the right, cannot see the first f * B / Z columns.
     let band = (k.fx * dm.baseline_m / z).round() as usize;
     let row = &mm[240 * 848..241 * 848];

@@ -103,16 +103,7 @@ pub fn render(scene: &Scene, model: RobotModel, frames: usize) -> anyhow::Result
         let t0 = std::time::Instant::now();
         let f = r.render(&cam, &inst, &l)?;
         let t1 = std::time::Instant::now();
-        let d = dm.apply(
-            &f.depth_m,
-            k.width as usize,
-            k.height as usize,
-            k.fx,
-            k.cx,
-            &f.ids,
-            |_| Default::default(),
-            0,
-        );
+        let d = dm.apply_to(&f, &k, |_| Default::default(), 0);
         std::hint::black_box(d);
         t_render += (t1 - t0).as_secs_f64();
         t_depth += t1.elapsed().as_secs_f64();

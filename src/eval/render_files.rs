@@ -142,31 +142,13 @@ pub fn write(
             .unwrap_or_default()
     };
     let k = hand.intrinsics;
-    let depth_mm = model_d.apply(
-        &frame.depth_m,
-        k.width as usize,
-        k.height as usize,
-        k.fx,
-        k.cx,
-        &frame.ids,
-        material_of,
-        seed,
-    );
+    let depth_mm = model_d.apply_to(&frame, &k, material_of, seed);
     // The raw depth stream in the left imager's frame, where the band along
     // the left edge shows.
     let raw = hand_depth_camera(&world);
     let raw_frame = renderer.render(&raw, &instances, &light)?;
     let rk = raw.intrinsics;
-    let raw_mm = model_d.apply(
-        &raw_frame.depth_m,
-        rk.width as usize,
-        rk.height as usize,
-        rk.fx,
-        rk.cx,
-        &raw_frame.ids,
-        material_of,
-        seed ^ 0x5eed,
-    );
+    let raw_mm = model_d.apply_to(&raw_frame, &rk, material_of, seed ^ 0x5eed);
     let head_frame = renderer.render(&head, &instances, &light)?;
     let mut written = Vec::new();
     let mut put = |name: &str| {

@@ -49,6 +49,26 @@ impl DepthModel {
         z_m * z_m * self.subpixel / (self.depth_focal_px * self.baseline_m)
     }
 
+    /// Applies the artefacts to a rendered frame seen with `intrinsics`.
+    pub fn apply_to(
+        &self,
+        frame: &super::Frame,
+        intrinsics: &super::Intrinsics,
+        material_of: impl Fn(u32) -> Material + Sync,
+        seed: u64,
+    ) -> Vec<u16> {
+        self.apply(
+            &frame.depth_m,
+            frame.width as usize,
+            frame.height as usize,
+            intrinsics.fx,
+            intrinsics.cx,
+            &frame.ids,
+            material_of,
+            seed,
+        )
+    }
+
     /// Applies the artefacts to `depth_m` (row-major, 0 = no depth) seen by a
     /// camera with focal length `fx` and principal point `cx` (the colour
     /// camera for aligned depth, the left imager for the raw stream); `material_of` gives

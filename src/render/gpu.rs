@@ -349,26 +349,11 @@ impl Renderer {
             .map(|t| t.width != width || t.height != height)
             .unwrap_or(true);
         if stale {
-            let tex = |label, format, usage| {
-                self.device.create_texture(&wgpu::TextureDescriptor {
-                    label: Some(label),
-                    size: wgpu::Extent3d {
-                        width,
-                        height,
-                        depth_or_array_layers: 1,
-                    },
-                    mip_level_count: 1,
-                    sample_count: 1,
-                    dimension: wgpu::TextureDimension::D2,
-                    format,
-                    usage,
-                    view_formats: &[],
-                })
-            };
+            let d = &self.device;
+            let tex = |label, format, usage| texture(d, label, format, usage, width, height);
             let out = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
-            // All three outputs are 4 bytes a pixel; rows padded to 256 bytes.
-            let padded_row = (width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
-                * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+            // All three outputs are 4 bytes a pixel.
+            let padded_row = padded_row(width, 4);
             self.targets = Some(Targets {
                 width,
                 height,
@@ -376,12 +361,7 @@ impl Renderer {
                 depth_m: tex("depth_m", DEPTH_M_FORMAT, out),
                 ids: tex("ids", ID_FORMAT, out),
                 zbuf: tex("zbuf", ZBUF_FORMAT, wgpu::TextureUsages::RENDER_ATTACHMENT),
-                readback: self.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("readback"),
-                    size: 3 * padded_row as u64 * height as u64,
-                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                }),
+                readback: readback_buffer(d, "readback", 3 * padded_row as u64 * height as u64),
                 padded_row,
             });
         }
@@ -622,33 +602,86 @@ impl Renderer {
         }
         let plane = t.padded_row as u64 * t.height as u64;
         for (i, tex) in [&t.color, &t.depth_m, &t.ids].into_iter().enumerate() {
-            enc.copy_texture_to_buffer(
-                wgpu::TexelCopyTextureInfo {
-                    texture: tex,
-                    mip_level: 0,
-                    origin: wgpu::Origin3d::ZERO,
-                    aspect: wgpu::TextureAspect::All,
-                },
-                wgpu::TexelCopyBufferInfo {
-                    buffer: &t.readback,
-                    layout: wgpu::TexelCopyBufferLayout {
-                        offset: i as u64 * plane,
-                        bytes_per_row: Some(t.padded_row),
-                        rows_per_image: Some(t.height),
-                    },
-                },
-                wgpu::Extent3d {
-                    width: t.width,
-                    height: t.height,
-                    depth_or_array_layers: 1,
-                },
-            );
+            copy_to_buffer(&mut enc, tex, &t.readback, i as u64 * plane, t.padded_row);
         }
         self.queue.submit([enc.finish()]);
         let frame = read_back(&self.device, t)?;
         self.take_error()?;
         Ok(frame)
     }
+}
+
+/// A 2D texture of `width` x `height`.
+pub(super) fn texture(
+    device: &wgpu::Device,
+    label: &str,
+    format: wgpu::TextureFormat,
+    usage: wgpu::TextureUsages,
+    width: u32,
+    height: u32,
+) -> wgpu::Texture {
+    device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage,
+        view_formats: &[],
+    })
+}
+
+/// Bytes of one row of `width` pixels of `bytes_per_px`, padded as copies need.
+pub(super) fn padded_row(width: u32, bytes_per_px: u32) -> u32 {
+    (width * bytes_per_px).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
+        * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT
+}
+
+/// A buffer the CPU can map after copies into it.
+pub(super) fn readback_buffer(device: &wgpu::Device, label: &str, size: u64) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+/// Copies a whole texture into `buffer` at `offset`, rows `padded_row` apart.
+pub(super) fn copy_to_buffer(
+    enc: &mut wgpu::CommandEncoder,
+    tex: &wgpu::Texture,
+    buffer: &wgpu::Buffer,
+    offset: u64,
+    padded_row: u32,
+) {
+    let (width, height) = (tex.width(), tex.height());
+    enc.copy_texture_to_buffer(
+        wgpu::TexelCopyTextureInfo {
+            texture: tex,
+            mip_level: 0,
+            origin: wgpu::Origin3d::ZERO,
+            aspect: wgpu::TextureAspect::All,
+        },
+        wgpu::TexelCopyBufferInfo {
+            buffer,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset,
+                bytes_per_row: Some(padded_row),
+                rows_per_image: Some(height),
+            },
+        },
+        wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: 1,
+        },
+    );
 }
 
 /// Maps `buffer` for reading and waits until it is mapped (after the work

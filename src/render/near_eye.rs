@@ -242,28 +242,11 @@ impl Renderer {
         queue.write_buffer(&pipe.uniform, 0, bytemuck::bytes_of(&u));
         let dims = (k.width, k.height);
         if pipe.target.as_ref().map(|t| t.2 != dims).unwrap_or(true) {
-            let tex = device.create_texture(&wgpu::TextureDescriptor {
-                label: Some("eye"),
-                size: wgpu::Extent3d {
-                    width: k.width,
-                    height: k.height,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format: EYE_FORMAT,
-                usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
-                view_formats: &[],
-            });
-            let row = (k.width * 4).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT)
-                * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
-            let readback = device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("eye-readback"),
-                size: row as u64 * k.height as u64,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
+            let usage = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
+            let tex = super::gpu::texture(&device, "eye", EYE_FORMAT, usage, k.width, k.height);
+            let row = super::gpu::padded_row(k.width, 4);
+            let readback =
+                super::gpu::readback_buffer(&device, "eye-readback", row as u64 * k.height as u64);
             pipe.target = Some((tex, readback, dims, row));
         }
         let (tex, readback, _, row) = pipe.target.as_ref().expect("made");
@@ -299,27 +282,7 @@ impl Renderer {
             pass.set_bind_group(0, &bind, &[]);
             pass.draw(0..3, 0..1);
         }
-        enc.copy_texture_to_buffer(
-            wgpu::TexelCopyTextureInfo {
-                texture: tex,
-                mip_level: 0,
-                origin: wgpu::Origin3d::ZERO,
-                aspect: wgpu::TextureAspect::All,
-            },
-            wgpu::TexelCopyBufferInfo {
-                buffer: readback,
-                layout: wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(row),
-                    rows_per_image: Some(k.height),
-                },
-            },
-            wgpu::Extent3d {
-                width: k.width,
-                height: k.height,
-                depth_or_array_layers: 1,
-            },
-        );
+        super::gpu::copy_to_buffer(&mut enc, tex, readback, 0, row);
         queue.submit([enc.finish()]);
         super::gpu::map_blocking(&device, readback)?;
         let img = {
