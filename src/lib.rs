@@ -4,6 +4,7 @@ pub mod assets;
 pub mod cli;
 pub mod eval;
 pub mod eye;
+pub mod grasp;
 pub mod io;
 pub mod math;
 pub mod render;

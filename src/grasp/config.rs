@@ -1,0 +1,151 @@
+//! GraspFormer configurations: the Swin widths and depths of the paper's latency table
+//! (Swin-T, -S, -B, after Liu et al. 2021) and `compact`, the size of the public transformer
+//! grasp detector (embed 48, depths 2-2-2-2, heads 1-2-4-8).
+
+use serde::{Deserialize, Serialize};
+
+/// Which channels the network reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InputKind {
+    /// One channel: depth, centred on the crop's median.
+    Depth,
+    /// Three channels: colour.
+    Rgb,
+    /// Four channels: depth then colour.
+    Rgbd,
+}
+
+impl InputKind {
+    pub fn channels(self) -> usize {
+        match self {
+            InputKind::Depth => 1,
+            InputKind::Rgb => 3,
+            InputKind::Rgbd => 4,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            InputKind::Depth => "depth",
+            InputKind::Rgb => "rgb",
+            InputKind::Rgbd => "rgbd",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "depth" | "d" => Some(InputKind::Depth),
+            "rgb" => Some(InputKind::Rgb),
+            "rgbd" => Some(InputKind::Rgbd),
+            _ => None,
+        }
+    }
+
+    pub const ALL: [InputKind; 3] = [InputKind::Depth, InputKind::Rgb, InputKind::Rgbd];
+}
+
+/// The network's hyper-parameters. Stored beside the weights as JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GraspFormerConfig {
+    /// Preset name (`compact`, `tiny`, `small`, `base`) or a user's own.
+    pub name: String,
+    pub input: InputKind,
+    /// Side of the square patches of the first embedding.
+    pub patch_size: usize,
+    /// Channels after the patch embedding; stage `i` has `embed_dim * 2^i`.
+    pub embed_dim: usize,
+    /// Swin blocks per stage (each pair is one W-MSA and one SW-MSA block).
+    pub depths: [usize; 4],
+    /// Attention heads per stage.
+    pub num_heads: [usize; 4],
+    /// Side of the attention windows, in tokens.
+    pub window_size: usize,
+    /// Hidden width of each block's MLP, as a multiple of its channels.
+    pub mlp_ratio: f64,
+    /// Channels of the feature fusion pyramid.
+    pub decoder_dim: usize,
+    /// Channels at the input resolution, after the pixel shuffle, that the 1x1 heads read.
+    pub head_dim: usize,
+}
+
+impl GraspFormerConfig {
+    pub const PRESETS: [&'static str; 4] = ["compact", "tiny", "small", "base"];
+
+    /// The named preset for an input kind, or `None` for an unknown name.
+    pub fn preset(name: &str, input: InputKind) -> Option<Self> {
+        let (embed_dim, depths, num_heads, decoder_dim) = match name {
+            "compact" => (48, [2, 2, 2, 2], [1, 2, 4, 8], 48),
+            "tiny" => (96, [2, 2, 6, 2], [3, 6, 12, 24], 64),
+            "small" => (96, [2, 2, 18, 2], [3, 6, 12, 24], 64),
+            "base" => (128, [2, 2, 18, 2], [4, 8, 16, 32], 96),
+            _ => return None,
+        };
+        Some(Self {
+            name: name.to_string(),
+            input,
+            patch_size: 4,
+            embed_dim,
+            depths,
+            num_heads,
+            window_size: 7,
+            mlp_ratio: 4.0,
+            decoder_dim,
+            head_dim: 16,
+        })
+    }
+
+    /// Channels of stage `i`'s output.
+    pub fn stage_dim(&self, i: usize) -> usize {
+        self.embed_dim << i
+    }
+
+    /// The input side must be a multiple of this (the patch size times the three merges).
+    pub fn size_multiple(&self) -> usize {
+        self.patch_size * 8
+    }
+
+    /// Checks the numbers fit together; the message names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.patch_size == 0 || self.embed_dim == 0 || self.window_size == 0 {
+            return Err("patch_size, embed_dim and window_size must be positive".into());
+        }
+        for i in 0..4 {
+            if self.num_heads[i] == 0 || self.stage_dim(i) % self.num_heads[i] != 0 {
+                return Err(format!(
+                    "num_heads[{i}] = {} must divide the stage's {} channels",
+                    self.num_heads[i],
+                    self.stage_dim(i)
+                ));
+            }
+            if self.depths[i] == 0 {
+                return Err(format!("depths[{i}] must be at least 1"));
+            }
+        }
+        if !(self.mlp_ratio > 0.0) {
+            return Err(format!("mlp_ratio {} must be positive", self.mlp_ratio));
+        }
+        if self.decoder_dim == 0 || self.head_dim == 0 {
+            return Err("decoder_dim and head_dim must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid() {
+        for name in GraspFormerConfig::PRESETS {
+            for input in InputKind::ALL {
+                let c = GraspFormerConfig::preset(name, input).unwrap();
+                c.validate().unwrap();
+                assert_eq!(c.name, name);
+            }
+        }
+        assert!(GraspFormerConfig::preset("huge", InputKind::Rgbd).is_none());
+    }
+}

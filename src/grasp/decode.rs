@@ -1,0 +1,207 @@
+//! From the network's maps to grasps: the quality map is smoothed with a Gaussian, its local
+//! maxima above a threshold are the grasp centres (best first), and the angle and width are
+//! read from the maps at each centre: θ = ½ atan2(sin 2θ, cos 2θ) (the paper prints the ratio
+//! inverted), width = map × [`WIDTH_SCALE_PX`].
+
+use serde::{Deserialize, Serialize};
+
+use super::graspformer::WIDTH_SCALE_PX;
+use super::rect::GraspRect;
+
+/// One image's maps, row-major `h x w`, as plain numbers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapSet {
+    pub h: usize,
+    pub w: usize,
+    pub quality: Vec<f32>,
+    pub cos2: Vec<f32>,
+    pub sin2: Vec<f32>,
+    /// In units of [`WIDTH_SCALE_PX`].
+    pub width: Vec<f32>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DecodeConfig {
+    /// Gaussian sigma on the quality map, in pixels (0: none).
+    pub quality_sigma_px: f32,
+    /// Gaussian sigma on the angle and width maps.
+    pub angle_sigma_px: f32,
+    /// Two peaks are at least this far apart (the radius of the maximum filter).
+    pub min_distance_px: usize,
+    /// Peaks below this smoothed quality are not grasps.
+    pub min_quality: f32,
+    /// The jaw size as a share of the opening width (the field's convention is one half).
+    pub jaw_ratio: f64,
+}
+
+impl Default for DecodeConfig {
+    fn default() -> Self {
+        Self {
+            quality_sigma_px: 2.0,
+            angle_sigma_px: 1.0,
+            min_distance_px: 5,
+            min_quality: 0.1,
+            jaw_ratio: 0.5,
+        }
+    }
+}
+
+/// A decoded grasp and its smoothed quality.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Detection {
+    pub rect: GraspRect,
+    pub quality: f32,
+}
+
+/// Separable Gaussian blur with clamped edges.
+pub fn gaussian_blur(src: &[f32], h: usize, w: usize, sigma: f32) -> Vec<f32> {
+    if sigma <= 0.0 {
+        return src.to_vec();
+    }
+    let r = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let sum: f32 = kernel.iter().sum();
+    let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
+    let mut tmp = vec![0f32; h * w];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (k, kv) in kernel.iter().enumerate() {
+                let xx = (x as isize + k as isize - r).clamp(0, w as isize - 1) as usize;
+                acc += kv * src[y * w + xx];
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    let mut out = vec![0f32; h * w];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0.0;
+            for (k, kv) in kernel.iter().enumerate() {
+                let yy = (y as isize + k as isize - r).clamp(0, h as isize - 1) as usize;
+                acc += kv * tmp[yy * w + x];
+            }
+            out[y * w + x] = acc;
+        }
+    }
+    out
+}
+
+/// Pixels that are the maximum of their `(2r+1)^2` neighbourhood and at least `min`,
+/// best first. Ties in a plateau keep the first pixel in raster order.
+pub fn local_maxima(map: &[f32], h: usize, w: usize, r: usize, min: f32) -> Vec<(usize, usize)> {
+    let mut peaks = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let v = map[y * w + x];
+            if !(v >= min) {
+                continue;
+            }
+            let mut is_max = true;
+            'n: for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                    let u = map[yy * w + xx];
+                    let earlier = (yy, xx) < (y, x);
+                    if u > v || (u == v && earlier) {
+                        is_max = false;
+                        break 'n;
+                    }
+                }
+            }
+            if is_max {
+                peaks.push((y, x));
+            }
+        }
+    }
+    peaks.sort_by(|a, b| map[b.0 * w + b.1].total_cmp(&map[a.0 * w + a.1]));
+    peaks
+}
+
+/// The angle of a line from its doubled-angle components.
+pub fn angle_from_components(cos2: f32, sin2: f32) -> f64 {
+    0.5 * (sin2 as f64).atan2(cos2 as f64)
+}
+
+/// The best `k` grasps of one image.
+pub fn decode(maps: &MapSet, cfg: &DecodeConfig, k: usize) -> Vec<Detection> {
+    let (h, w) = (maps.h, maps.w);
+    let q = gaussian_blur(&maps.quality, h, w, cfg.quality_sigma_px);
+    let c = gaussian_blur(&maps.cos2, h, w, cfg.angle_sigma_px);
+    let s = gaussian_blur(&maps.sin2, h, w, cfg.angle_sigma_px);
+    let wd = gaussian_blur(&maps.width, h, w, cfg.angle_sigma_px);
+    local_maxima(&q, h, w, cfg.min_distance_px, cfg.min_quality)
+        .into_iter()
+        .take(k)
+        .map(|(y, x)| {
+            let i = y * w + x;
+            let width = (wd[i].max(0.0) * WIDTH_SCALE_PX) as f64;
+            Detection {
+                rect: GraspRect::new(
+                    x as f64,
+                    y as f64,
+                    angle_from_components(c[i], s[i]),
+                    width,
+                    width * cfg.jaw_ratio,
+                ),
+                quality: q[i],
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grasp::rect::angle_between_lines;
+
+    #[test]
+    fn angle_round_trips_through_the_doubled_components() {
+        for deg in [-89.0f64, -60.0, -30.0, -1.0, 0.0, 15.0, 45.0, 89.0] {
+            let a = deg.to_radians();
+            let (s, c) = (2.0 * a).sin_cos();
+            let back = angle_from_components(c as f32, s as f32);
+            assert!(angle_between_lines(a, back) < 1e-6, "{deg}");
+        }
+    }
+
+    #[test]
+    fn decodes_the_painted_grasp() {
+        let (h, w) = (64, 80);
+        let mut m = MapSet {
+            h,
+            w,
+            quality: vec![0.0; h * w],
+            cos2: vec![0.0; h * w],
+            sin2: vec![0.0; h * w],
+            width: vec![0.0; h * w],
+        };
+        let a = 0.6f64;
+        for y in 0..h {
+            for x in 0..w {
+                let d2 = (x as f32 - 50.0).powi(2) + (y as f32 - 20.0).powi(2);
+                let i = y * w + x;
+                let e2 = (x as f32 - 10.0).powi(2) + (y as f32 - 40.0).powi(2);
+                m.quality[i] = (-d2 / 20.0).exp() * 0.9 + (-e2 / 20.0).exp() * 0.5;
+                m.cos2[i] = (2.0 * a).cos() as f32;
+                m.sin2[i] = (2.0 * a).sin() as f32;
+                m.width[i] = 30.0 / WIDTH_SCALE_PX;
+            }
+        }
+        let d = decode(&m, &DecodeConfig::default(), 5);
+        assert_eq!(d.len(), 2);
+        assert_eq!((d[0].rect.x, d[0].rect.y), (50.0, 20.0));
+        assert!(angle_between_lines(d[0].rect.angle_rad, a) < 1e-4);
+        assert!((d[0].rect.width_px - 30.0).abs() < 1e-3);
+        assert_eq!((d[1].rect.x, d[1].rect.y), (10.0, 40.0));
+        assert!(d[0].quality > d[1].quality);
+        // Nothing above the threshold: no grasps.
+        let empty = MapSet {
+            quality: vec![0.05; h * w],
+            ..m
+        };
+        assert!(decode(&empty, &DecodeConfig::default(), 5).is_empty());
+    }
+}

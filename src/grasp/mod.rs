@@ -1,0 +1,12 @@
+//! The grasp detector: GraspFormer in candle, its decoding into grasp rectangles, the
+//! rectangle metric, the datasets it learns from and the training loop.
+
+pub mod config;
+pub mod decode;
+pub mod graspformer;
+pub mod nn;
+pub mod rect;
+pub mod swin;
+
+pub use config::{GraspFormerConfig, InputKind};
+pub use graspformer::{GraspFormer, GraspMaps, ModelError};
