@@ -2,6 +2,7 @@
 //! rectangle metric, the datasets it learns from and the training loop.
 
 pub mod config;
+pub mod data;
 pub mod decode;
 pub mod graspformer;
 pub mod nn;
