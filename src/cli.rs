@@ -80,6 +80,74 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Renders and labels a Cornell-style grasp dataset of tabletop scenes seen by the
+    /// hand's D435i (training objects only, unless --set names a held-out category).
+    GraspDataset {
+        /// Output folder (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        images: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Which objects: train (seen and training objects), familiar or unseen.
+        #[arg(long, default_value = "train")]
+        set: String,
+        /// cornell or jacquard.
+        #[arg(long, default_value = "cornell")]
+        format: String,
+        /// Also write Cornell's ASCII PCD depth files (large).
+        #[arg(long)]
+        pcd: bool,
+        /// At most this many objects per image.
+        #[arg(long, default_value_t = 3)]
+        max_objects: usize,
+    },
+    /// Trains GraspFormer on a Cornell or Jacquard layout dataset.
+    Train {
+        #[arg(long)]
+        data: PathBuf,
+        /// compact, tiny, small or base.
+        #[arg(long, default_value = "compact")]
+        config: String,
+        /// depth, rgb or rgbd.
+        #[arg(long, default_value = "rgbd")]
+        input: String,
+        /// Weights to write (the config goes beside them as .json, the log as .train.json).
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 3000)]
+        steps: usize,
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        /// Side of the square training crops, in pixels.
+        #[arg(long, default_value_t = 224)]
+        size: usize,
+        #[arg(long, default_value_t = 1e-4)]
+        lr: f64,
+        #[arg(long, default_value_t = 100)]
+        checkpoint_every: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Continue from the checkpoint at --out.
+        #[arg(long)]
+        resume: bool,
+    },
+    /// Scores a model with the rectangle metric on a dataset's validation images.
+    GraspEval {
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        /// image or object.
+        #[arg(long, default_value = "image")]
+        split: String,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Crop side in pixels.
+        #[arg(long, default_value_t = 224)]
+        size: usize,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -111,7 +179,21 @@ enum BenchWhat {
         #[arg(long, default_value_t = 20)]
         frames: usize,
     },
+    /// GraspFormer forward time at 224x224, batch 1, per config and input, and peak memory.
+    Grasp {
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Timed runs per config and input.
+        #[arg(long, default_value_t = 10)]
+        runs: usize,
+        /// Only these configs (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        configs: Vec<String>,
+    },
 }
+
+/// The shipped GraspFormer weights.
+pub const DEFAULT_MODEL: &str = "models/graspformer-compact-rgbd.safetensors";
 
 fn default_rate_hz() -> f64 {
     1.0 / SimConfig::default().dt_s
@@ -223,6 +305,143 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::GraspDataset {
+            out,
+            images,
+            seed,
+            set,
+            format,
+            pcd,
+            max_objects,
+        } => {
+            use crate::eval::grasp_dataset::{generate, DatasetOptions, ObjectSet};
+            let set = ObjectSet::parse(&set)
+                .with_context(|| format!("--set {set}: expected train, familiar or unseen"))?;
+            let format = match format.as_str() {
+                "cornell" => crate::grasp::data::Format::Cornell,
+                "jacquard" => crate::grasp::data::Format::Jacquard,
+                other => bail!("--format {other}: expected cornell or jacquard"),
+            };
+            if images == 0 {
+                bail!("--images 0: nothing to make");
+            }
+            if !(1..=6).contains(&max_objects) {
+                bail!("--max-objects {max_objects}: must be between 1 and 6");
+            }
+            let files = generate(
+                &out,
+                &DatasetOptions {
+                    images,
+                    seed,
+                    set,
+                    format,
+                    pcd,
+                    max_objects,
+                },
+            )?;
+            println!("wrote {} files to {}", files.len(), out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Train {
+            data,
+            config,
+            input,
+            out,
+            steps,
+            batch,
+            size,
+            lr,
+            checkpoint_every,
+            seed,
+            resume,
+        } => {
+            use crate::grasp::{GraspFormerConfig, InputKind};
+            let kind = InputKind::parse(&input)
+                .with_context(|| format!("--input {input}: expected depth, rgb or rgbd"))?;
+            let cfg = GraspFormerConfig::preset(&config, kind).with_context(|| {
+                format!(
+                    "--config {config}: expected one of {}",
+                    GraspFormerConfig::PRESETS.join(", ")
+                )
+            })?;
+            if batch == 0 || steps == 0 {
+                bail!("--batch and --steps must be at least 1");
+            }
+            if !(lr > 0.0 && lr < 1.0) {
+                bail!("--lr {lr}: must be in (0, 1)");
+            }
+            let opts = crate::grasp::train::TrainOptions {
+                steps,
+                batch,
+                size,
+                lr,
+                checkpoint_every,
+                seed,
+                ..Default::default()
+            };
+            let t0 = std::time::Instant::now();
+            let log = crate::grasp::train::train(
+                &data,
+                &cfg,
+                &out,
+                &opts,
+                resume,
+                &candle_core::Device::Cpu,
+                |row, total| {
+                    let eta = t0.elapsed().as_secs_f64() / row.step.max(1) as f64
+                        * (total - row.step.min(total)) as f64;
+                    let val = row
+                        .val_top1
+                        .map(|v| format!(" val_top1 {:.3}", v))
+                        .unwrap_or_default();
+                    eprintln!(
+                    "step {}/{total} loss {:.4} (q {:.4} angle {:.4} width {:.4}) {:.1} img/s eta {:.0} s{val}",
+                    row.step, row.loss, row.loss_quality, row.loss_angle, row.loss_width, row.images_per_s, eta
+                );
+                },
+            )?;
+            println!(
+                "trained {} steps in {:.0} s; weights at {}",
+                log.step,
+                log.seconds,
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::GraspEval {
+            data,
+            model,
+            split,
+            json,
+            size,
+        } => {
+            use crate::grasp::data::{Dataset, Split};
+            let split = match split.as_str() {
+                "image" => Split::Image,
+                "object" => Split::Object,
+                other => bail!("--split {other}: expected image or object"),
+            };
+            let dev = candle_core::Device::Cpu;
+            let m = crate::grasp::GraspFormer::load(&model, &dev)?;
+            let ds = Dataset::open(&data)?;
+            let (_, val) = ds.split(split);
+            if val.is_empty() {
+                bail!("{}: the split has no validation images", data.display());
+            }
+            let report = crate::grasp::evaluate::evaluate(&m, &val, size, &dev, |i, n, acc| {
+                if i % 20 == 0 || i == n {
+                    eprintln!("grasp-eval: {i}/{n} images, top-1 {acc:.3}");
+                }
+            })?;
+            println!(
+                "accuracy_top1 {:.4}  accuracy_top5 {:.4}  images {}  ({:.1} ms/image)",
+                report.accuracy_top1, report.accuracy_top5, report.images, report.ms_per_image
+            );
+            if let Some(p) = json {
+                crate::io::write_json(&p, &report)?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Pupil { images, json } => {
             check_output(json.as_deref())?;
             let cfg = crate::eye::pupil::PupilConfig::default();
@@ -282,6 +501,41 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             let scene = load_scene(scene.as_deref(), None)?;
             let model = load_model(scene.urdf.as_deref())?;
             let r = crate::eval::bench::render(&scene, model, frames)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
+            if let Some(p) = json {
+                crate::io::write_json(&p, &r)?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench {
+            what:
+                BenchWhat::Grasp {
+                    json,
+                    runs,
+                    configs,
+                },
+        } => {
+            check_output(json.as_deref())?;
+            if runs == 0 || runs > 1000 {
+                bail!("--runs {runs}: must be between 1 and 1000");
+            }
+            let configs: Vec<String> = if configs.is_empty() {
+                crate::grasp::GraspFormerConfig::PRESETS
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect()
+            } else {
+                configs
+            };
+            for c in &configs {
+                if !crate::grasp::GraspFormerConfig::PRESETS.contains(&c.as_str()) {
+                    bail!(
+                        "--configs {c}: expected one of {}",
+                        crate::grasp::GraspFormerConfig::PRESETS.join(", ")
+                    );
+                }
+            }
+            let r = crate::eval::bench::grasp(&configs, runs)?;
             println!("{}", serde_json::to_string_pretty(&r)?);
             if let Some(p) = json {
                 crate::io::write_json(&p, &r)?;

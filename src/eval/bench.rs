@@ -149,3 +149,96 @@ pub fn render(scene: &Scene, model: RobotModel, frames: usize) -> anyhow::Result
         depth_model_ms: t_depth / n * 1e3,
     })
 }
+
+/// One config and input of `bench grasp`.
+#[derive(Debug, Serialize)]
+pub struct GraspBenchRow {
+    pub config: String,
+    pub input: String,
+    pub parameters: usize,
+    pub forward_ms_median: f64,
+    pub forward_ms_min: f64,
+    /// The process's peak resident memory after this row (monotone over rows).
+    pub peak_rss_mb: f64,
+    /// The paper's GPU latency of the same backbone size, where it gives one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub paper_gpu_ms: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct GraspBench {
+    pub size: usize,
+    pub batch: usize,
+    pub threads: usize,
+    pub rows: Vec<GraspBenchRow>,
+}
+
+/// Peak resident set size of this process (Linux; 0 elsewhere).
+pub fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map(|kb| kb / 1024.0)
+        .unwrap_or(0.0)
+}
+
+/// Forward time of randomly initialised models at 224x224, batch 1, on the CPU.
+pub fn grasp(configs: &[String], runs: usize) -> anyhow::Result<GraspBench> {
+    use crate::grasp::{GraspFormer, GraspFormerConfig, InputKind};
+    use candle_core::{Device, Tensor};
+    let dev = Device::Cpu;
+    let mut rows = Vec::new();
+    for name in configs {
+        for input in InputKind::ALL {
+            let cfg = GraspFormerConfig::preset(name, input)
+                .ok_or_else(|| anyhow::anyhow!("unknown config {name}"))?;
+            let vm = candle_nn::VarMap::new();
+            let m = GraspFormer::init(&cfg, &vm, &dev)?;
+            let parameters = vm.all_vars().iter().map(|v| v.elem_count()).sum();
+            let x = Tensor::randn(0f32, 1.0, (1, input.channels(), 224, 224), &dev)?;
+            for _ in 0..2 {
+                m.predict(&x)?;
+            }
+            let mut ms = Vec::with_capacity(runs);
+            for _ in 0..runs {
+                let t = std::time::Instant::now();
+                let maps = m.predict(&x)?;
+                // Reading one value forces the whole graph on any device.
+                maps.quality.flatten_all()?.get(0)?.to_scalar::<f32>()?;
+                ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            ms.sort_by(f64::total_cmp);
+            rows.push(GraspBenchRow {
+                config: name.clone(),
+                input: input.name().into(),
+                parameters,
+                forward_ms_median: ms[ms.len() / 2],
+                forward_ms_min: ms[0],
+                peak_rss_mb: peak_rss_mb(),
+                paper_gpu_ms: match name.as_str() {
+                    "tiny" => Some(47.0),
+                    "small" => Some(56.0),
+                    "base" => Some(88.0),
+                    _ => None,
+                },
+            });
+            eprintln!(
+                "bench grasp: {name} {} {:.1} ms",
+                input.name(),
+                ms[ms.len() / 2]
+            );
+        }
+    }
+    Ok(GraspBench {
+        size: 224,
+        batch: 1,
+        threads: std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+        rows,
+    })
+}

@@ -3,5 +3,6 @@
 //! perception or control path may depend on this module.
 
 pub mod bench;
+pub mod grasp_dataset;
 pub mod render_files;
 pub mod scripted;

@@ -14,11 +14,11 @@ use rapier3d::parry::query::Ray;
 use serde::Serialize;
 
 /// Distance from the TCP down to the fingertips of the Panda hand.
-const TCP_TO_TIP_M: f64 = 0.126 - 0.1034;
+pub(crate) const TCP_TO_TIP_M: f64 = 0.126 - 0.1034;
 /// Length of the finger pad that can touch the object, measured up from the tip.
-const PAD_LENGTH_M: f64 = 0.045;
+pub(crate) const PAD_LENGTH_M: f64 = 0.045;
 /// Half the width of a finger pad (across the closing direction).
-const PAD_HALF_WIDTH_M: f64 = 0.008;
+pub(crate) const PAD_HALF_WIDTH_M: f64 = 0.008;
 
 /// How a pick is scored.
 #[derive(Clone, Debug, Serialize)]
@@ -172,7 +172,7 @@ pub fn plan_top_down(
 /// lines a pad half-width to each side), over the pad's heights: offsets of
 /// the nearest and farthest surface from `line`. `None` unless the centre
 /// line hits at some height.
-fn extent(
+pub(crate) fn extent(
     shape: &rapier3d::prelude::SharedShape,
     pose: &rapier3d::math::Pose,
     line: &Vector3<f64>,

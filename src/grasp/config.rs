@@ -66,7 +66,7 @@ pub struct GraspFormerConfig {
     pub mlp_ratio: f64,
     /// Channels of the feature fusion pyramid.
     pub decoder_dim: usize,
-    /// Channels at the input resolution, after the pixel shuffle, that the 1x1 heads read.
+    /// The heads' hidden 1x1 layer has `4 * head_dim` channels.
     pub head_dim: usize,
 }
 

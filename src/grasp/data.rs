@@ -44,7 +44,11 @@ pub enum DataError {
     #[error("{path}: {reason}")]
     File { path: PathBuf, reason: String },
     #[error("{path}:{line}: {reason}")]
-    Line { path: PathBuf, line: usize, reason: String },
+    Line {
+        path: PathBuf,
+        line: usize,
+        reason: String,
+    },
     #[error("{path}: no Cornell (pcd*cpos.txt) or Jacquard (*_grasps.txt) images found")]
     Empty { path: PathBuf },
     #[error(transparent)]
@@ -96,7 +100,10 @@ pub fn read_cornell_rects(path: &Path) -> Result<Vec<GraspRect>, DataError> {
         pts.push([parse(v[0])?, parse(v[1])?]);
     }
     if pts.len() % 4 != 0 {
-        return Err(file_err(path, format!("{} points is not a multiple of four", pts.len())));
+        return Err(file_err(
+            path,
+            format!("{} points is not a multiple of four", pts.len()),
+        ));
     }
     Ok(pts
         .chunks(4)
@@ -155,18 +162,36 @@ pub fn read_pcd_depth(path: &Path, width: usize, height: usize) -> Result<Vec<f3
             reason,
         };
         if v.len() != fields.len() {
-            return Err(bad(format!("{} values for {} fields", v.len(), fields.len())));
+            return Err(bad(format!(
+                "{} values for {} fields",
+                v.len(),
+                fields.len()
+            )));
         }
-        let z: f32 = v[zi].parse().map_err(|_| bad(format!("z `{}` is not a number", v[zi])))?;
-        let idx: f64 = v[ii].parse().map_err(|_| bad(format!("index `{}` is not a number", v[ii])))?;
+        let z: f32 = v[zi]
+            .parse()
+            .map_err(|_| bad(format!("z `{}` is not a number", v[zi])))?;
+        let idx: f64 = v[ii]
+            .parse()
+            .map_err(|_| bad(format!("index `{}` is not a number", v[ii])))?;
         if !(idx >= 0.0 && (idx as usize) < width * height) {
-            return Err(bad(format!("index {idx} is outside a {width}x{height} image")));
+            return Err(bad(format!(
+                "index {idx} is outside a {width}x{height} image"
+            )));
         }
         values.push((idx as usize, z));
     }
-    let mut zs: Vec<f32> = values.iter().map(|v| v.1).filter(|z| z.is_finite()).collect();
+    let mut zs: Vec<f32> = values
+        .iter()
+        .map(|v| v.1)
+        .filter(|z| z.is_finite())
+        .collect();
     zs.sort_by(f32::total_cmp);
-    let scale = if zs.get(zs.len() / 2).copied().unwrap_or(0.0) > 10.0 { 1e-3 } else { 1.0 };
+    let scale = if zs.get(zs.len() / 2).copied().unwrap_or(0.0) > 10.0 {
+        1e-3
+    } else {
+        1.0
+    };
     for (idx, z) in values {
         if z.is_finite() && z > 0.0 {
             depth[idx] = z * scale;
@@ -206,8 +231,9 @@ fn png_depth_mm(s: &Sample) -> Result<Vec<u8>, DataError> {
         .iter()
         .map(|d| (d * 1000.0).round().clamp(0.0, 65535.0) as u16)
         .collect();
-    let img = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(s.width as u32, s.height as u32, mm)
-        .ok_or_else(|| file_err(Path::new(&s.name), "depth buffer does not match the size"))?;
+    let img =
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(s.width as u32, s.height as u32, mm)
+            .ok_or_else(|| file_err(Path::new(&s.name), "depth buffer does not match the size"))?;
     let mut buf = Cursor::new(Vec::new());
     img.write_to(&mut buf, image::ImageFormat::Png)
         .map_err(|e| file_err(Path::new(&s.name), e))?;
@@ -215,7 +241,12 @@ fn png_depth_mm(s: &Sample) -> Result<Vec<u8>, DataError> {
 }
 
 /// Writes `s` as Cornell image `index` in `dir`; `with_pcd` also writes the ASCII PCD.
-pub fn write_cornell(dir: &Path, index: usize, s: &Sample, with_pcd: bool) -> Result<Vec<PathBuf>, DataError> {
+pub fn write_cornell(
+    dir: &Path,
+    index: usize,
+    s: &Sample,
+    with_pcd: bool,
+) -> Result<Vec<PathBuf>, DataError> {
     let stem = dir.join(format!("pcd{index:04}"));
     let p = |suffix: &str| PathBuf::from(format!("{}{suffix}", stem.display()));
     let mut written = vec![p("r.png"), p("d.png"), p("cpos.txt"), p("cneg.txt")];
@@ -240,10 +271,19 @@ fn load_depth_png(path: &Path, w: usize, h: usize) -> Result<Vec<f32>, DataError
     if img.width() as usize != w || img.height() as usize != h {
         return Err(file_err(
             path,
-            format!("depth is {}x{}, the colour image {w}x{h}", img.width(), img.height()),
+            format!(
+                "depth is {}x{}, the colour image {w}x{h}",
+                img.width(),
+                img.height()
+            ),
         ));
     }
-    Ok(img.to_luma16().into_raw().into_iter().map(|v| v as f32 / 1000.0).collect())
+    Ok(img
+        .to_luma16()
+        .into_raw()
+        .into_iter()
+        .map(|v| v as f32 / 1000.0)
+        .collect())
 }
 
 // ---------------------------------------------------------------- Jacquard
@@ -308,7 +348,9 @@ pub fn read_tiff_f32(path: &Path) -> Result<(usize, usize, Vec<f32>), DataError>
     let mut dec = tiff::decoder::Decoder::new(Cursor::new(bytes)).map_err(|e| file_err(path, e))?;
     let (w, h) = dec.dimensions().map_err(|e| file_err(path, e))?;
     match dec.read_image().map_err(|e| file_err(path, e))? {
-        tiff::decoder::DecodingResult::F32(v) if v.len() == (w * h) as usize => Ok((w as usize, h as usize, v)),
+        tiff::decoder::DecodingResult::F32(v) if v.len() == (w * h) as usize => {
+            Ok((w as usize, h as usize, v))
+        }
         _ => Err(file_err(path, "expected one 32-bit float channel")),
     }
 }
@@ -318,7 +360,10 @@ pub fn write_jacquard(dir: &Path, s: &Sample) -> Result<Vec<PathBuf>, DataError>
     let p = |suffix: &str| dir.join(format!("{}_{suffix}", s.name));
     let written = vec![p("RGB.png"), p("perfect_depth.tiff"), p("grasps.txt")];
     crate::io::write_atomic(&written[0], &png_rgb(s)?)?;
-    crate::io::write_atomic(&written[1], &tiff_f32(s.width, s.height, &s.depth_m, &written[1])?)?;
+    crate::io::write_atomic(
+        &written[1],
+        &tiff_f32(s.width, s.height, &s.depth_m, &written[1])?,
+    )?;
     crate::io::write_atomic(&written[2], jacquard_text(&s.pos).as_bytes())?;
     Ok(written)
 }
@@ -350,7 +395,11 @@ impl Entry {
                 };
                 let pos = read_cornell_rects(Path::new(&format!("{s}cpos.txt")))?;
                 let negp = PathBuf::from(format!("{s}cneg.txt"));
-                let neg = if negp.exists() { read_cornell_rects(&negp)? } else { Vec::new() };
+                let neg = if negp.exists() {
+                    read_cornell_rects(&negp)?
+                } else {
+                    Vec::new()
+                };
                 Ok(Sample {
                     name: self.name.clone(),
                     width: w,
@@ -366,7 +415,10 @@ impl Entry {
                 let dp = PathBuf::from(format!("{s}perfect_depth.tiff"));
                 let (dw, dh, depth_m) = read_tiff_f32(&dp)?;
                 if (dw, dh) != (w, h) {
-                    return Err(file_err(&dp, format!("depth is {dw}x{dh}, the colour image {w}x{h}")));
+                    return Err(file_err(
+                        &dp,
+                        format!("depth is {dw}x{dh}, the colour image {w}x{h}"),
+                    ));
                 }
                 let pos = read_jacquard_grasps(Path::new(&format!("{s}grasps.txt")))?;
                 Ok(Sample {
@@ -431,9 +483,15 @@ impl Dataset {
         walk(root, 3, &mut files)?;
         let mut entries = Vec::new();
         for f in &files {
-            let fname = f.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+            let fname = f
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default();
             let parent = f.parent().unwrap_or(root);
-            if let Some(stem) = fname.strip_suffix("cpos.txt").filter(|s| s.starts_with("pcd")) {
+            if let Some(stem) = fname
+                .strip_suffix("cpos.txt")
+                .filter(|s| s.starts_with("pcd"))
+            {
                 let num: usize = stem[3..].parse().unwrap_or(0);
                 entries.push(Entry {
                     name: stem.to_string(),
@@ -457,7 +515,9 @@ impl Dataset {
             }
         }
         if entries.is_empty() {
-            return Err(DataError::Empty { path: root.to_path_buf() });
+            return Err(DataError::Empty {
+                path: root.to_path_buf(),
+            });
         }
         let sp = root.join("splits.json");
         let splits = if sp.exists() {
@@ -475,7 +535,10 @@ impl Dataset {
                 .flatten()
                 .map(|s| s.to_string())
                 .collect();
-            Splits { image_val, object_val }
+            Splits {
+                image_val,
+                object_val,
+            }
         };
         Ok(Self {
             root: root.to_path_buf(),
@@ -490,7 +553,9 @@ impl Dataset {
             Split::Image => self.splits.image_val.iter().map(String::as_str).collect(),
             Split::Object => self.splits.object_val.iter().map(String::as_str).collect(),
         };
-        self.entries.iter().partition(|e| !val.contains(e.name.as_str()))
+        self.entries
+            .iter()
+            .partition(|e| !val.contains(e.name.as_str()))
     }
 }
 
@@ -505,8 +570,19 @@ mod tests {
             width: w,
             height: h,
             rgb: (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect(),
-            depth_m: (0..w * h).map(|i| if i % 11 == 0 { 0.0 } else { 0.4 + (i % 17) as f32 * 0.001 }).collect(),
-            pos: vec![GraspRect::new(10.0, 12.0, 0.4, 14.0, 6.0), GraspRect::new(20.5, 8.25, -1.2, 9.0, 4.0)],
+            depth_m: (0..w * h)
+                .map(|i| {
+                    if i % 11 == 0 {
+                        0.0
+                    } else {
+                        0.4 + (i % 17) as f32 * 0.001
+                    }
+                })
+                .collect(),
+            pos: vec![
+                GraspRect::new(10.0, 12.0, 0.4, 14.0, 6.0),
+                GraspRect::new(20.5, 8.25, -1.2, 9.0, 4.0),
+            ],
             neg: vec![GraspRect::new(5.0, 5.0, 1.0, 8.0, 3.0)],
         }
     }
@@ -514,7 +590,10 @@ mod tests {
     fn same_rects(a: &[GraspRect], b: &[GraspRect]) {
         assert_eq!(a.len(), b.len());
         for (x, y) in a.iter().zip(b) {
-            assert!((x.x - y.x).abs() < 2e-3 && (x.y - y.y).abs() < 2e-3, "{x:?} {y:?}");
+            assert!(
+                (x.x - y.x).abs() < 2e-3 && (x.y - y.y).abs() < 2e-3,
+                "{x:?} {y:?}"
+            );
             assert!(crate::grasp::rect::angle_between_lines(x.angle_rad, y.angle_rad) < 1e-3);
             assert!((x.width_px - y.width_px).abs() < 2e-3 && (x.jaw_px - y.jaw_px).abs() < 2e-3);
         }
@@ -571,10 +650,16 @@ mod tests {
         std::fs::write(&p, "1 2\n3 4\nNaN 5\n6 7\n").unwrap();
         assert!(read_cornell_rects(&p).unwrap().is_empty());
         std::fs::write(&p, "1 2\n3 4\n").unwrap();
-        assert!(read_cornell_rects(&p).unwrap_err().to_string().contains("multiple of four"));
+        assert!(read_cornell_rects(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("multiple of four"));
         let j = dir.join("a_grasps.txt");
         std::fs::write(&j, "1;2;3;4\n").unwrap();
-        assert!(read_jacquard_grasps(&j).unwrap_err().to_string().contains("a_grasps.txt:1"));
+        assert!(read_jacquard_grasps(&j)
+            .unwrap_err()
+            .to_string()
+            .contains("a_grasps.txt:1"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

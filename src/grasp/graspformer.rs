@@ -3,18 +3,20 @@
 //! quality, cos 2θ, sin 2θ and opening width at the input resolution.
 //!
 //! The pyramid projects each stage to `decoder_dim` channels with a 1x1 convolution,
-//! upsamples it (nearest) to a quarter of the input resolution, concatenates the four,
-//! fuses them, and returns to the input resolution with a real pixel shuffle (the public
-//! reference's patch expansion reshapes where a pixel shuffle was meant, which scrambles
-//! the maps: a test here checks that a feature lands where it came from).
+//! upsamples it (nearest) to a quarter of the input resolution, concatenates the four and
+//! fuses them. Each head is a 1x1 convolution that gives, per quarter-resolution cell, the
+//! 4x4 input-resolution pixels it covers; a real pixel shuffle puts them in place (the
+//! public reference's patch expansion reshapes where a pixel shuffle was meant, which
+//! scrambles the maps: a test here checks that a value lands where it belongs). Doing the
+//! heads before the shuffle keeps every full-resolution tensor down to four channels.
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Device, Module, Result, Tensor};
+use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 
 use super::config::GraspFormerConfig;
-use super::nn::{conv2d, gelu};
+use super::nn::{gelu, linear, Linear};
 use super::swin::SwinBackbone;
 
 /// The maps the heads predict, each `(b, 1, H, W)`.
@@ -31,56 +33,79 @@ pub struct GraspMaps {
 /// The width maps are in units of this many pixels, in training targets and decoding alike.
 pub const WIDTH_SCALE_PX: f32 = 150.0;
 
-/// Concatenating feature pyramid with the pixel-shuffle return to full resolution.
+/// Concatenating feature pyramid, channels last.
 #[derive(Debug, Clone)]
 pub struct FusionPyramid {
-    lateral: Vec<candle_nn::Conv2d>,
-    fuse: candle_nn::Conv2d,
-    refine: candle_nn::Conv2d,
-    expand: candle_nn::Conv2d,
-    upscale: usize,
+    lateral: Vec<Linear>,
+    fuse: Linear,
+    refine: Linear,
+}
+
+/// Nearest-neighbour upsampling of `(b, h, w, c)` by an integer factor, as products with
+/// constant 0/1 matrices along each axis (their backward pass is a product too; a
+/// broadcast's would be a strided sum, slow on candle's CPU backend).
+pub fn upsample_nearest_cl(x: &Tensor, s: usize) -> Result<Tensor> {
+    if s == 1 {
+        return Ok(x.clone());
+    }
+    let (b, h, w, c) = x.dims4()?;
+    let repeat = |n: usize| -> Result<Tensor> {
+        let mut m = vec![0f32; n * s * n];
+        for i in 0..n * s {
+            m[i * n + i / s] = 1.0;
+        }
+        Tensor::from_vec(m, (n * s, n), x.device())
+    };
+    // Along w: (b*h, w, c) -> (b*h, w*s, c).
+    let y = repeat(w)?
+        .broadcast_left(b * h)?
+        .matmul(&x.reshape((b * h, w, c))?)?;
+    // Along h: (b, h, w*s*c) -> (b, h*s, w*s*c).
+    let y = repeat(h)?
+        .broadcast_left(b)?
+        .matmul(&y.reshape((b, h, w * s * c))?)?;
+    y.reshape((b, h * s, w * s, c))
+}
+
+/// Pixel shuffle of channels-last `(b, h, w, k * s * s)` to channels-first `(b, k, h*s, w*s)`:
+/// channel `k * s*s + r * s + c` of cell `(y, x)` goes to pixel `(y*s + r, x*s + c)` of map `k`.
+pub fn pixel_shuffle_cl(x: &Tensor, s: usize) -> Result<Tensor> {
+    let (b, h, w, ch) = x.dims4()?;
+    let k = ch / (s * s);
+    x.reshape((b, h, w, k, s, s))?
+        .permute((0, 3, 1, 4, 2, 5))?
+        .contiguous()?
+        .reshape((b, k, h * s, w * s))
 }
 
 impl FusionPyramid {
     pub fn new(cfg: &GraspFormerConfig, vb: VarBuilder) -> Result<Self> {
         let d = cfg.decoder_dim;
         let lateral = (0..4)
-            .map(|i| conv2d(cfg.stage_dim(i), d, 1, 1, 0, vb.pp(format!("lateral.{i}"))))
+            .map(|i| linear(cfg.stage_dim(i), d, true, vb.pp(format!("lateral.{i}"))))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             lateral,
-            fuse: conv2d(4 * d, d, 1, 1, 0, vb.pp("fuse"))?,
-            refine: conv2d(d, d, 3, 1, 1, vb.pp("refine"))?,
-            expand: conv2d(
-                d,
-                cfg.head_dim * cfg.patch_size * cfg.patch_size,
-                1,
-                1,
-                0,
-                vb.pp("expand"),
-            )?,
-            upscale: cfg.patch_size,
+            fuse: linear(4 * d, d, true, vb.pp("fuse"))?,
+            refine: linear(d, d, true, vb.pp("refine"))?,
         })
     }
 
-    /// The stages' features -> `(b, head_dim, H, W)`.
+    /// The stages' features (channels last) -> `(b, H/4, W/4, decoder_dim)`.
     pub fn forward(&self, features: &[Tensor]) -> Result<Tensor> {
-        let (_, _, h, w) = features[0].dims4()?;
+        let (_, h, w, _) = features[0].dims4()?;
         let mut scaled = Vec::with_capacity(4);
         for (f, lat) in features.iter().zip(&self.lateral) {
             let y = lat.forward(f)?;
-            let (_, _, fh, fw) = y.dims4()?;
-            scaled.push(if fh == h && fw == w {
-                y
-            } else {
-                y.upsample_nearest2d(h, w)?
-            });
+            let (_, fh, fw, _) = y.dims4()?;
+            // Stages padded to an odd size are cropped after upsampling.
+            let s = h.div_ceil(fh).max(w.div_ceil(fw));
+            let y = upsample_nearest_cl(&y, s)?;
+            scaled.push(y.narrow(1, 0, h)?.narrow(2, 0, w)?);
         }
-        let x = Tensor::cat(&scaled, 1)?;
+        let x = Tensor::cat(&scaled, 3)?;
         let x = gelu(&self.fuse.forward(&x)?)?;
-        let x = gelu(&self.refine.forward(&x)?)?;
-        let x = self.expand.forward(&x)?;
-        gelu(&candle_nn::ops::pixel_shuffle(&x, self.upscale)?)
+        gelu(&self.refine.forward(&x)?)
     }
 }
 
@@ -90,10 +115,11 @@ pub struct GraspFormer {
     pub config: GraspFormerConfig,
     backbone: SwinBackbone,
     pyramid: FusionPyramid,
-    quality: candle_nn::Conv2d,
-    cos2: candle_nn::Conv2d,
-    sin2: candle_nn::Conv2d,
-    width: candle_nn::Conv2d,
+    head_hidden: Linear,
+    /// The four 1x1 heads in one layer: quality, cos 2θ, sin 2θ, width, each as
+    /// `patch_size^2` sub-pixels.
+    heads: Linear,
+    upscale: usize,
 }
 
 /// Why a model could not be made, loaded or run.
@@ -118,15 +144,14 @@ pub enum ModelError {
 
 impl GraspFormer {
     pub fn new(config: &GraspFormerConfig, vb: VarBuilder) -> Result<Self> {
-        let hd = config.head_dim;
+        let (d, hd, p) = (config.decoder_dim, config.head_dim, config.patch_size);
         Ok(Self {
             config: config.clone(),
             backbone: SwinBackbone::new(config, vb.pp("backbone"))?,
             pyramid: FusionPyramid::new(config, vb.pp("pyramid"))?,
-            quality: conv2d(hd, 1, 1, 1, 0, vb.pp("head.quality"))?,
-            cos2: conv2d(hd, 1, 1, 1, 0, vb.pp("head.cos2"))?,
-            sin2: conv2d(hd, 1, 1, 1, 0, vb.pp("head.sin2"))?,
-            width: conv2d(hd, 1, 1, 1, 0, vb.pp("head.width"))?,
+            head_hidden: linear(d, hd * 4, true, vb.pp("head.hidden"))?,
+            heads: linear(hd * 4, 4 * p * p, true, vb.pp("head.out"))?,
+            upscale: p,
         })
     }
 
@@ -175,11 +200,13 @@ impl GraspFormer {
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<GraspMaps> {
         let features = self.backbone.forward_t(x, train)?;
         let y = self.pyramid.forward(&features)?;
+        let y = gelu(&self.head_hidden.forward(&y)?)?;
+        let maps = pixel_shuffle_cl(&self.heads.forward(&y)?, self.upscale)?;
         Ok(GraspMaps {
-            quality: candle_nn::ops::sigmoid(&self.quality.forward(&y)?)?,
-            cos2: self.cos2.forward(&y)?,
-            sin2: self.sin2.forward(&y)?,
-            width: candle_nn::ops::sigmoid(&self.width.forward(&y)?)?,
+            quality: candle_nn::ops::sigmoid(&maps.narrow(1, 0, 1)?)?,
+            cos2: maps.narrow(1, 1, 1)?,
+            sin2: maps.narrow(1, 2, 1)?,
+            width: candle_nn::ops::sigmoid(&maps.narrow(1, 3, 1)?)?,
         })
     }
 
@@ -316,7 +343,7 @@ mod tests {
             let f = m.features(&x).unwrap();
             for (i, t) in f.iter().enumerate() {
                 let s = 56 >> i;
-                assert_eq!(t.dims(), &[1, cfg.stage_dim(i), s, s], "{name} stage {i}");
+                assert_eq!(t.dims(), &[1, s, s, cfg.stage_dim(i)], "{name} stage {i}");
             }
             if name == "compact" {
                 let maps = m.predict(&x).unwrap();
@@ -380,18 +407,39 @@ mod tests {
 
     #[test]
     fn pixel_shuffle_keeps_features_in_place() {
-        // Channel k*16 + r*4 + c of a quarter-resolution cell goes to sub-pixel (r, c).
+        // Channel k*16 + r*4 + c of a quarter-resolution cell goes to sub-pixel (r, c) of
+        // map k; a reshape in its place would move it elsewhere.
         let dev = Device::Cpu;
-        let mut v = vec![0f32; 16 * 2 * 2];
-        // cell (1, 0), sub-pixel (2, 3) -> full-res pixel (4 + 2, 0 + 3)
-        v[(2 * 4 + 3) * 4 + 2] = 1.0;
-        let x = Tensor::from_vec(v, (1, 16, 2, 2), &dev).unwrap();
-        let y = candle_nn::ops::pixel_shuffle(&x, 4).unwrap();
-        let y = y.get(0).unwrap().get(0).unwrap().to_vec2::<f32>().unwrap();
-        for (r, row) in y.iter().enumerate() {
-            for (c, &val) in row.iter().enumerate() {
-                assert_eq!(val, if (r, c) == (6, 3) { 1.0 } else { 0.0 }, "({r}, {c})");
+        let (h, w) = (2, 3);
+        let mut v = vec![0f32; h * w * 64];
+        // map 2, cell (1, 0), sub-pixel (2, 3) -> pixel (4 + 2, 0 + 3)
+        v[(w + 0) * 64 + 2 * 16 + 2 * 4 + 3] = 1.0;
+        let x = Tensor::from_vec(v, (1, h, w, 64), &dev).unwrap();
+        let y = pixel_shuffle_cl(&x, 4).unwrap();
+        assert_eq!(y.dims(), &[1, 4, 8, 12]);
+        let y = y.get(0).unwrap().to_vec3::<f32>().unwrap();
+        for (k, map) in y.iter().enumerate() {
+            for (r, row) in map.iter().enumerate() {
+                for (c, &val) in row.iter().enumerate() {
+                    let want = if (k, r, c) == (2, 6, 3) { 1.0 } else { 0.0 };
+                    assert_eq!(val, want, "map {k} ({r}, {c})");
+                }
             }
         }
+    }
+
+    #[test]
+    fn nearest_upsampling_repeats_cells() {
+        let dev = Device::Cpu;
+        let x = Tensor::from_vec(vec![1f32, 2.0, 3.0, 4.0], (1, 2, 2, 1), &dev).unwrap();
+        let y = upsample_nearest_cl(&x, 2)
+            .unwrap()
+            .squeeze(3)
+            .unwrap()
+            .get(0)
+            .unwrap();
+        let y = y.to_vec2::<f32>().unwrap();
+        assert_eq!(y[0], vec![1.0, 1.0, 2.0, 2.0]);
+        assert_eq!(y[3], vec![3.0, 3.0, 4.0, 4.0]);
     }
 }

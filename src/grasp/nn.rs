@@ -42,6 +42,15 @@ impl LayerNorm {
     }
 }
 
+/// A vector repeated as `rows` rows, as a matrix product with a column of ones: its
+/// backward pass is then a matrix product too, where a broadcast's would be a sum over
+/// the leading dimension, which candle's CPU backend does slowly (14 ms for 25k x 48,
+/// against 0.3 ms for the product).
+pub fn repeat_rows(v: &Tensor, rows: usize) -> Result<Tensor> {
+    let ones = Tensor::ones((rows, 1), v.dtype(), v.device())?;
+    ones.matmul(&v.reshape((1, v.elem_count()))?)
+}
+
 /// Softmax over the last dimension.
 pub fn softmax_last_dim(x: &Tensor, train: bool) -> Result<Tensor> {
     if train {
@@ -51,44 +60,51 @@ pub fn softmax_last_dim(x: &Tensor, train: bool) -> Result<Tensor> {
     }
 }
 
+/// A linear layer over the last dimension. Leading dimensions are flattened into one
+/// matrix product: candle-nn's `Linear` broadcasts the weight over them instead, and the
+/// backward pass then materialises and sums one weight gradient per row of the batch
+/// (seven times the forward's cost on a Swin stage).
+#[derive(Debug, Clone)]
+pub struct Linear {
+    weight: Tensor,
+    bias: Option<Tensor>,
+}
+
+impl Linear {
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let dims = x.dims().to_vec();
+        let k = *dims.last().unwrap_or(&1);
+        let rows = x.elem_count() / k.max(1);
+        let y = x.reshape((rows, k))?.matmul(&self.weight.t()?)?;
+        let y = match &self.bias {
+            Some(b) => (y + repeat_rows(b, rows)?)?,
+            None => y,
+        };
+        let mut out = dims;
+        if let Some(last) = out.last_mut() {
+            *last = self.weight.dim(0)?;
+        }
+        y.reshape(out)
+    }
+}
+
 /// A linear layer with weights drawn from N(0, 0.02) as in Swin, and zero biases.
-pub fn linear(
-    in_dim: usize,
-    out_dim: usize,
-    bias: bool,
-    vb: VarBuilder,
-) -> Result<candle_nn::Linear> {
+pub fn linear(in_dim: usize, out_dim: usize, bias: bool, vb: VarBuilder) -> Result<Linear> {
     let init = candle_nn::Init::Randn {
         mean: 0.0,
         stdev: 0.02,
     };
-    let w = vb.get_with_hints((out_dim, in_dim), "weight", init)?;
-    let b = if bias {
+    let weight = vb.get_with_hints((out_dim, in_dim), "weight", init)?;
+    let bias = if bias {
         Some(vb.get_with_hints(out_dim, "bias", candle_nn::Init::Const(0.0))?)
     } else {
         None
     };
-    Ok(candle_nn::Linear::new(w, b))
+    Ok(Linear { weight, bias })
 }
 
-/// A 2D convolution with candle-nn's default (Kaiming) initialisation.
-pub fn conv2d(
-    in_ch: usize,
-    out_ch: usize,
-    kernel: usize,
-    stride: usize,
-    padding: usize,
-    vb: VarBuilder,
-) -> Result<candle_nn::Conv2d> {
-    let cfg = candle_nn::Conv2dConfig {
-        stride,
-        padding,
-        ..Default::default()
-    };
-    candle_nn::conv2d(in_ch, out_ch, kernel, cfg, vb)
-}
-
-/// GELU with the exact erf form (as in Swin).
+/// GELU with the exact erf form, as in Swin (in candle on the CPU it is faster than the
+/// tanh approximation).
 pub fn gelu(x: &Tensor) -> Result<Tensor> {
     x.gelu_erf()
 }

@@ -8,11 +8,11 @@
 //! multiple of the window are zero-padded for the attention, as in the reference; a stage
 //! smaller than the window attends over the whole stage without a shift.
 
-use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_core::{DType, Device, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 use super::config::GraspFormerConfig;
-use super::nn::{conv2d, gelu, linear, softmax_last_dim, LayerNorm};
+use super::nn::{gelu, linear, repeat_rows, softmax_last_dim, LayerNorm, Linear};
 
 /// Splits `(b, h, w, c)` into `(b * h/ws * w/ws, ws * ws, c)` windows, row-major.
 pub fn window_partition(x: &Tensor, ws: usize) -> Result<Tensor> {
@@ -90,8 +90,8 @@ pub fn relative_position_index(ws: usize, table_ws: usize) -> Vec<u32> {
 /// Multi-head self-attention within windows, with a relative position bias.
 #[derive(Debug, Clone)]
 pub struct WindowAttention {
-    qkv: candle_nn::Linear,
-    proj: candle_nn::Linear,
+    qkv: Linear,
+    proj: Linear,
     bias_table: Tensor,
     num_heads: usize,
     table_ws: usize,
@@ -147,7 +147,8 @@ impl WindowAttention {
             .reshape((n, n, self.num_heads))?
             .permute((2, 0, 1))?
             .contiguous()?;
-        attn = attn.broadcast_add(&bias.unsqueeze(0)?)?;
+        // The bias repeated over the windows by a matrix product (see `repeat_rows`).
+        attn = (attn + repeat_rows(&bias, bw)?.reshape((bw, self.num_heads, n, n))?)?;
         if let Some(mask) = mask {
             let nw = mask.dim(0)?;
             attn = attn
@@ -167,8 +168,8 @@ pub struct SwinBlock {
     norm1: LayerNorm,
     attn: WindowAttention,
     norm2: LayerNorm,
-    fc1: candle_nn::Linear,
-    fc2: candle_nn::Linear,
+    fc1: Linear,
+    fc2: Linear,
     window_size: usize,
     shifted: bool,
 }
@@ -247,7 +248,7 @@ impl SwinBlock {
 #[derive(Debug, Clone)]
 pub struct PatchMerging {
     norm: LayerNorm,
-    reduction: candle_nn::Linear,
+    reduction: Linear,
 }
 
 impl PatchMerging {
@@ -283,38 +284,46 @@ pub fn gather_2x2(x: &Tensor) -> Result<Tensor> {
         .reshape((b, h2, w2, 4 * c))
 }
 
-/// Non-overlapping `patch x patch` patches projected to `embed_dim` by a strided
-/// convolution, then normalised.
+/// Non-overlapping `patch x patch` patches projected to `embed_dim` (a convolution whose
+/// stride is its kernel, done as patchify-then-linear so that its backward pass is a matrix
+/// product), then normalised.
 #[derive(Debug, Clone)]
 pub struct PatchEmbed {
-    proj: candle_nn::Conv2d,
+    proj: Linear,
     norm: LayerNorm,
+    patch: usize,
 }
 
 impl PatchEmbed {
     pub fn new(cfg: &GraspFormerConfig, vb: VarBuilder) -> Result<Self> {
+        let p = cfg.patch_size;
         Ok(Self {
-            proj: conv2d(
-                cfg.input.channels(),
+            proj: linear(
+                cfg.input.channels() * p * p,
                 cfg.embed_dim,
-                cfg.patch_size,
-                cfg.patch_size,
-                0,
+                true,
                 vb.pp("proj"),
             )?,
             norm: LayerNorm::new(cfg.embed_dim, vb.pp("norm"))?,
+            patch: p,
         })
     }
 
     /// `(b, in, H, W)` -> `(b, H/p, W/p, embed)`.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let x = self.proj.forward(x)?.permute((0, 2, 3, 1))?;
-        self.norm.forward_t(&x, train)
+        let (b, c, h, w) = x.dims4()?;
+        let p = self.patch;
+        let patches = x
+            .reshape((b, c, h / p, p, w / p, p))?
+            .permute((0, 2, 4, 1, 3, 5))?
+            .contiguous()?
+            .reshape((b, h / p, w / p, c * p * p))?;
+        self.norm.forward_t(&self.proj.forward(&patches)?, train)
     }
 }
 
 /// The hierarchical encoder. `forward_t` returns the four stages' features, channels
-/// first: `(b, embed * 2^i, H / (4 * 2^i), W / (4 * 2^i))`.
+/// last: `(b, H / (4 * 2^i), W / (4 * 2^i), embed * 2^i)`.
 #[derive(Debug, Clone)]
 pub struct SwinBackbone {
     patch_embed: PatchEmbed,
@@ -364,11 +373,7 @@ impl SwinBackbone {
             for block in blocks {
                 x = block.forward_t(&x, train)?;
             }
-            let out = self.norms[i]
-                .forward_t(&x, train)?
-                .permute((0, 3, 1, 2))?
-                .contiguous()?;
-            features.push(out);
+            features.push(self.norms[i].forward_t(&x, train)?);
             if i < 3 {
                 x = self.merges[i].forward_t(&x, train)?;
             }

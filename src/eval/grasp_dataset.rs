@@ -1,0 +1,463 @@
+//! `gazegrasp grasp-dataset`: a Cornell-style grasp dataset made by the twin. Tabletop
+//! scenes of one to three objects are rendered by the D435i as it would see them from the
+//! Panda's hand (0.32-0.50 m above the table, tilted up to 15 degrees, any roll), and
+//! labelled from the objects' geometry: top-down parallel-jaw grasps whose closing line has
+//! antipodal contacts (both surface normals within 20 degrees of it), whose opening fits
+//! the Panda's 8 cm, and whose open fingers clear the table and the neighbours. Failed
+//! candidates become Cornell's negative rectangles.
+//!
+//! The training set uses the seen and training objects only; `--set familiar` and `--set
+//! unseen` make held-out sets of those categories (every image in both validation splits).
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rapier3d::parry::query::Ray;
+use rapier3d::prelude::{Cuboid, SharedShape};
+use serde::Serialize;
+
+use super::scripted::{extent, PAD_LENGTH_M};
+use crate::assets::{Category, ObjectLibrary};
+use crate::grasp::data::{write_cornell, write_jacquard, Format, Sample, Splits};
+use crate::grasp::rect::GraspRect;
+use crate::math::convert::{pose_to_rapier, vec_to_rapier};
+use crate::math::Pose;
+use crate::render::depth_model::DepthModel;
+use crate::render::scene::{light, SceneMeshes, ROBOT_ID_BASE};
+use crate::render::{Camera, Intrinsics, Renderer};
+use crate::rng::Rng;
+use crate::robot::model::RobotModel;
+use crate::robot::motion::PANDA_MAX_WIDTH_M;
+use crate::scene::Scene;
+use crate::sim::shapes::object_compound;
+use crate::sim::{SimConfig, SimWorld};
+
+/// Which objects a dataset shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObjectSet {
+    /// Seen and training objects.
+    Train,
+    Familiar,
+    Unseen,
+}
+
+impl ObjectSet {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "train" => Some(Self::Train),
+            "familiar" => Some(Self::Familiar),
+            "unseen" => Some(Self::Unseen),
+            _ => None,
+        }
+    }
+
+    fn includes(self, c: Category) -> bool {
+        match self {
+            Self::Train => matches!(c, Category::Seen | Category::Training),
+            Self::Familiar => c == Category::Familiar,
+            Self::Unseen => c == Category::Unseen,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct DatasetOptions {
+    pub images: usize,
+    pub seed: u64,
+    pub set: ObjectSet,
+    pub format: Format,
+    /// Also write Cornell's ASCII PCD depth.
+    pub pcd: bool,
+    pub max_objects: usize,
+}
+
+/// Opening beyond the object's chord when the fingers come down.
+const OPENING_MARGIN_M: f64 = 0.02;
+/// Finger size across the closing line (the jaw edge of the rectangle).
+const FINGER_WIDTH_M: f64 = 0.02;
+const FINGER_THICKNESS_M: f64 = 0.012;
+const FRICTION_CONE_DEG: f64 = 20.0;
+
+#[derive(Serialize)]
+struct Manifest {
+    generator: String,
+    set: ObjectSet,
+    seed: u64,
+    images: usize,
+    format: Format,
+    intrinsics: Intrinsics,
+    objects: Vec<String>,
+    object_val: Vec<String>,
+    positives: usize,
+    negatives: usize,
+}
+
+fn scene_text(names: &[String], centre: [f64; 2], seed: u64) -> String {
+    let mut s = format!(
+        "name = \"grasp-dataset\"\n[table]\ncenter = [0.5, 0.0]\nsize = [1.2, 1.2, 0.05]\ntop_z = 0.0\nfriction = 0.5\ncolor = [0.55, 0.42, 0.3]\n[placement]\nseed = {seed}\nmin_gap = 0.03\nregion_min = [{:.3}, {:.3}]\nregion_max = [{:.3}, {:.3}]\n",
+        centre[0] - 0.12,
+        centre[1] - 0.12,
+        centre[0] + 0.12,
+        centre[1] + 0.12
+    );
+    for n in names {
+        s.push_str(&format!("[[objects]]\nname = \"{n}\"\n"));
+    }
+    s
+}
+
+/// A camera looking at `target` from `height_m` above it, tilted and rolled.
+fn camera_pose(target: &Point3<f64>, height_m: f64, tilt: f64, azimuth: f64, roll: f64) -> Pose {
+    let offset = Vector3::new(
+        tilt.sin() * azimuth.cos(),
+        tilt.sin() * azimuth.sin(),
+        tilt.cos(),
+    ) * height_m;
+    let eye = target + offset;
+    let z = (target - eye).normalize();
+    let helper = if z.x.abs() < 0.9 {
+        Vector3::x()
+    } else {
+        Vector3::y()
+    };
+    let x0 = helper.cross(&z).normalize();
+    let y0 = z.cross(&x0);
+    let x = x0 * roll.cos() + y0 * roll.sin();
+    let y = z.cross(&x);
+    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+        Matrix3::from_columns(&[x, y, z]),
+    ));
+    Pose::from_parts(Translation3::from(eye.coords), r)
+}
+
+struct Labels {
+    pos: Vec<GraspRect>,
+    neg: Vec<GraspRect>,
+}
+
+fn top_at(
+    shape: &SharedShape,
+    pose: &rapier3d::math::Pose,
+    x: f64,
+    y: f64,
+    hi: f64,
+) -> Option<f64> {
+    let ray = Ray::new(
+        vec_to_rapier(&Vector3::new(x, y, hi + 0.05)),
+        vec_to_rapier(&-Vector3::z()),
+    );
+    shape
+        .cast_ray(pose, &ray, 1.0, true)
+        .map(|t| hi + 0.05 - t as f64)
+}
+
+/// Geometric grasp labels of object `i`, projected into the camera.
+fn label_object(
+    world: &SimWorld,
+    i: usize,
+    table_z: f64,
+    camera: &Camera,
+    ids: &[u32],
+    rng: &mut Rng,
+) -> Labels {
+    let mut labels = Labels {
+        pos: Vec::new(),
+        neg: Vec::new(),
+    };
+    let Some(shape) = object_compound(&world.objects[i].def.collision) else {
+        return labels;
+    };
+    let pose = pose_to_rapier(&world.object_pose(i));
+    let aabb = shape.compute_aabb(&pose);
+    let (lo, hi) = (aabb.mins.z as f64, aabb.maxs.z as f64);
+    let c = Vector3::new(
+        0.5 * (aabb.mins.x + aabb.maxs.x) as f64,
+        0.5 * (aabb.mins.y + aabb.maxs.y) as f64,
+        0.0,
+    );
+    let reach =
+        0.5 * ((aabb.maxs.x - aabb.mins.x) as f64).hypot((aabb.maxs.y - aabb.mins.y) as f64);
+    let others: Vec<(SharedShape, rapier3d::math::Pose)> = (0..world.objects.len())
+        .filter(|&j| j != i)
+        .filter_map(|j| {
+            Some((
+                object_compound(&world.objects[j].def.collision)?,
+                pose_to_rapier(&world.object_pose(j)),
+            ))
+        })
+        .collect();
+    let camera_from_world = camera.world_from_camera.inverse();
+    let k = camera.intrinsics;
+    let project = |p: Vector3<f64>| k.project(&(camera_from_world * Point3::from(p)));
+    let (w, h) = (k.width as usize, k.height as usize);
+    let id = (i + 1) as u32;
+    for step in 0..12 {
+        let yaw = step as f64 * std::f64::consts::PI / 12.0 + rng.range(-0.05, 0.05);
+        let d = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+        let e = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
+        let n_shift = (reach / 0.008).ceil() as i32;
+        for s in -n_shift..=n_shift {
+            let line = c + e * (s as f64 * 0.008);
+            let Some(top) = top_at(&shape, &pose, line.x, line.y, hi) else {
+                continue;
+            };
+            let tip_z = (table_z + 0.0025).max(top - PAD_LENGTH_M);
+            let heights: Vec<f64> = (0..4)
+                .map(|k| tip_z + 0.001 + (top - tip_z - 0.002).max(0.0) * k as f64 / 3.0)
+                .filter(|&z| z > lo && z < hi)
+                .collect();
+            if heights.is_empty() {
+                continue;
+            }
+            let Some((near, far)) = extent(&shape, &pose, &line, &d, &e, &heights) else {
+                continue;
+            };
+            let chord = far - near;
+            let mid = line + d * (0.5 * (near + far));
+            let opening = (chord + OPENING_MARGIN_M).min(PANDA_MAX_WIDTH_M);
+            let mut ok = chord <= PANDA_MAX_WIDTH_M - 0.01;
+            // Antipodal contacts on the centre line at mid-pad height.
+            let zc = heights[heights.len() / 2];
+            let base = Vector3::new(mid.x, mid.y, zc);
+            for dir in [d, -d] {
+                let ray = Ray::new(vec_to_rapier(&(base - dir * 0.3)), vec_to_rapier(&dir));
+                match shape.cast_ray_and_get_normal(&pose, &ray, 0.6, true) {
+                    Some(hit) => {
+                        let n = Vector3::new(
+                            hit.normal.x as f64,
+                            hit.normal.y as f64,
+                            hit.normal.z as f64,
+                        );
+                        ok &= n.dot(&-dir) >= FRICTION_CONE_DEG.to_radians().cos();
+                    }
+                    None => ok = false,
+                }
+            }
+            // Open fingers clear of the neighbours.
+            if ok {
+                let finger = Cuboid::new(
+                    vec_to_rapier(&Vector3::new(
+                        FINGER_THICKNESS_M / 2.0,
+                        FINGER_WIDTH_M / 2.0,
+                        PAD_LENGTH_M / 2.0,
+                    ))
+                    .into(),
+                );
+                for side in [-1.0, 1.0] {
+                    let centre = mid + d * side * (opening / 2.0 + FINGER_THICKNESS_M / 2.0);
+                    let fp = Pose::from_parts(
+                        Translation3::new(centre.x, centre.y, tip_z + PAD_LENGTH_M / 2.0),
+                        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+                    );
+                    let fp = pose_to_rapier(&fp);
+                    for (os, op) in &others {
+                        if rapier3d::parry::query::intersection_test(&fp, &finger, op, os.as_ref())
+                            .map(|r| r.intersecting)
+                            .unwrap_or(true)
+                        {
+                            ok = false;
+                        }
+                    }
+                }
+            }
+            // Into the image: the centre on the surface the camera sees.
+            let surface_z = top_at(&shape, &pose, mid.x, mid.y, hi).unwrap_or(top);
+            let centre = Vector3::new(mid.x, mid.y, surface_z);
+            let (Some(pc), Some(p1), Some(p2), Some(j1), Some(j2)) = (
+                project(centre),
+                project(centre - d * (opening / 2.0)),
+                project(centre + d * (opening / 2.0)),
+                project(centre - e * (FINGER_WIDTH_M / 2.0)),
+                project(centre + e * (FINGER_WIDTH_M / 2.0)),
+            ) else {
+                continue;
+            };
+            let (px, py) = (pc.0.round() as isize, pc.1.round() as isize);
+            if px < 0
+                || py < 0
+                || px >= w as isize
+                || py >= h as isize
+                || ids[py as usize * w + px as usize] != id
+            {
+                continue;
+            }
+            let rect = GraspRect::new(
+                pc.0,
+                pc.1,
+                (p2.1 - p1.1).atan2(p2.0 - p1.0),
+                (p2.0 - p1.0).hypot(p2.1 - p1.1),
+                (j2.0 - j1.0).hypot(j2.1 - j1.1),
+            );
+            if ok {
+                labels.pos.push(rect);
+            } else {
+                labels.neg.push(rect);
+            }
+        }
+    }
+    labels
+}
+
+fn subsample(v: Vec<GraspRect>, max: usize) -> Vec<GraspRect> {
+    if v.len() <= max {
+        return v;
+    }
+    let step = v.len() as f64 / max as f64;
+    (0..max).map(|k| v[(k as f64 * step) as usize]).collect()
+}
+
+/// Renders and labels the dataset into `out`; returns the files written.
+pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf>> {
+    use anyhow::Context;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let lib = ObjectLibrary::builtin()?;
+    let mut names: Vec<String> = lib
+        .iter()
+        .filter(|o| opts.set.includes(o.category))
+        .map(|o| o.name.clone())
+        .collect();
+    names.sort();
+    anyhow::ensure!(!names.is_empty(), "no objects in the {:?} set", opts.set);
+    // Object-wise split: every fifth object of the training set is held out.
+    let object_val_names: Vec<String> = match opts.set {
+        ObjectSet::Train => names.iter().skip(2).step_by(5).cloned().collect(),
+        _ => names.clone(),
+    };
+    let train_names: Vec<String> = names
+        .iter()
+        .filter(|n| !object_val_names.contains(n))
+        .cloned()
+        .collect();
+    let mut renderer = Renderer::new()?;
+    let model = RobotModel::panda();
+    let depth_model = DepthModel::default();
+    let mut splits = Splits::default();
+    let mut written = Vec::new();
+    let (mut npos, mut nneg) = (0, 0);
+    let intrinsics = Intrinsics::d435i_color();
+    for index in 0..opts.images {
+        let mut rng = Rng::derive(opts.seed, index as u64);
+        let held_out = opts.set != ObjectSet::Train || rng.f64() < 0.2;
+        let pool = if held_out {
+            &object_val_names
+        } else {
+            &train_names
+        };
+        let pool = if pool.is_empty() { &names } else { pool };
+        let count = 1 + (rng.f64() * opts.max_objects.max(1) as f64) as usize;
+        let mut chosen: Vec<String> = Vec::new();
+        for _ in 0..count.min(pool.len()) {
+            loop {
+                let n = &pool[(rng.f64() * pool.len() as f64) as usize];
+                if !chosen.contains(n) {
+                    chosen.push(n.clone());
+                    break;
+                }
+            }
+        }
+        let centre = [rng.range(0.40, 0.62), rng.range(-0.2, 0.2)];
+        let text = scene_text(&chosen, centre, rng.next_u64() >> 12);
+        let scene = Scene::from_str(&text, Path::new("grasp-dataset.toml"), None)
+            .context("placing the dataset scene")?;
+        let world = SimWorld::new(&scene, model.clone(), SimConfig::default())?;
+        let table_z = scene.file.table.top_z;
+        // Aim at the first object (the image's target) from a hand-like pose.
+        let target = world.object_pose(0).translation.vector;
+        let target = Point3::new(
+            target.x + rng.range(-0.03, 0.03),
+            target.y + rng.range(-0.03, 0.03),
+            table_z,
+        );
+        let camera = Camera {
+            intrinsics,
+            world_from_camera: camera_pose(
+                &target,
+                rng.range(0.32, 0.50),
+                rng.range(0.0, 15f64.to_radians()),
+                rng.range(0.0, std::f64::consts::TAU),
+                rng.range(0.0, std::f64::consts::TAU),
+            ),
+        };
+        let meshes = SceneMeshes::new(&scene, &world);
+        let instances: Vec<_> = meshes
+            .instances(&world)
+            .into_iter()
+            .filter(|i| i.id < ROBOT_ID_BASE)
+            .collect();
+        let frame = renderer.render(&camera, &instances, &light(&scene))?;
+        let material_of = |id: u32| {
+            world
+                .objects
+                .get((id as usize).wrapping_sub(1))
+                .map(|o| o.def.material)
+                .unwrap_or_default()
+        };
+        let depth_mm = depth_model.apply_to(&frame, &intrinsics, material_of, rng.next_u64());
+        let mut pos = Vec::new();
+        let mut neg = Vec::new();
+        for i in 0..world.objects.len() {
+            let l = label_object(&world, i, table_z, &camera, &frame.ids, &mut rng);
+            pos.extend(subsample(l.pos, 60));
+            neg.extend(subsample(l.neg, 20));
+        }
+        npos += pos.len();
+        nneg += neg.len();
+        let name = match opts.format {
+            Format::Cornell => format!("pcd{index:04}"),
+            Format::Jacquard => format!("{index}_{}", chosen[0]),
+        };
+        let rgb: Vec<u8> = frame
+            .color
+            .chunks(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+        let sample = Sample {
+            name: name.clone(),
+            width: frame.width as usize,
+            height: frame.height as usize,
+            rgb,
+            depth_m: depth_mm.iter().map(|&d| d as f32 / 1000.0).collect(),
+            pos,
+            neg,
+        };
+        written.extend(match opts.format {
+            Format::Cornell => write_cornell(out, index, &sample, opts.pcd)?,
+            Format::Jacquard => write_jacquard(out, &sample)?,
+        });
+        if held_out {
+            splits.object_val.push(name.clone());
+        }
+        if opts.set != ObjectSet::Train || rng.f64() < 0.2 {
+            splits.image_val.push(name.clone());
+        }
+        if (index + 1) % 50 == 0 || index + 1 == opts.images {
+            eprintln!(
+                "grasp-dataset: {}/{} images, {npos} grasps, {nneg} negatives",
+                index + 1,
+                opts.images
+            );
+        }
+    }
+    let sp = out.join("splits.json");
+    crate::io::write_json(&sp, &splits)?;
+    written.push(sp);
+    let mp = out.join("manifest.json");
+    crate::io::write_json(
+        &mp,
+        &Manifest {
+            generator: format!("gazegrasp {}", env!("CARGO_PKG_VERSION")),
+            set: opts.set,
+            seed: opts.seed,
+            images: opts.images,
+            format: opts.format,
+            intrinsics,
+            objects: names,
+            object_val: object_val_names,
+            positives: npos,
+            negatives: nneg,
+        },
+    )?;
+    written.push(mp);
+    Ok(written)
+}

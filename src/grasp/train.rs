@@ -1,0 +1,273 @@
+//! Training GraspFormer: AdamW (the paper's learning rate of 1e-4 by default), the
+//! weighted mean-squared error of the quality, angle (cos 2θ, sin 2θ) and width maps, and
+//! augmentation by rotation, zoom and a jittered crop around a ground-truth grasp.
+//!
+//! The training images are those in neither validation split, so one model can be scored
+//! honestly image-wise and object-wise. Checkpoints (weights, config and the run's JSON log)
+//! are written every `checkpoint_every` steps through temporary files; `--resume` continues
+//! from the last checkpoint's weights and step with the same stream of batches (AdamW's
+//! moments restart).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use serde::{Deserialize, Serialize};
+
+use super::config::GraspFormerConfig;
+use super::crop::{input, targets, CropSpec};
+use super::data::{Dataset, Sample};
+use super::evaluate::{evaluate, EvalReport};
+use super::graspformer::{config_path, save, GraspFormer, ModelError};
+use crate::rng::Rng;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainOptions {
+    pub steps: usize,
+    pub batch: usize,
+    pub size: usize,
+    pub lr: f64,
+    pub weight_decay: f64,
+    /// Loss weights: quality, angle (cos and sin together), width.
+    pub loss_weights: [f64; 3],
+    pub checkpoint_every: usize,
+    pub seed: u64,
+    /// Validation images scored at each checkpoint (0: none).
+    pub val_images: usize,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            steps: 3000,
+            batch: 8,
+            size: 224,
+            lr: 1e-4,
+            weight_decay: 0.01,
+            loss_weights: [1.0, 1.0, 1.0],
+            checkpoint_every: 100,
+            seed: 0,
+            val_images: 40,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LogRow {
+    pub step: usize,
+    pub loss: f64,
+    pub loss_quality: f64,
+    pub loss_angle: f64,
+    pub loss_width: f64,
+    pub images_per_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub val_top1: Option<f64>,
+}
+
+/// The JSON log beside the weights (`NAME.train.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainLog {
+    pub data: PathBuf,
+    pub config: GraspFormerConfig,
+    pub options: TrainOptions,
+    pub train_images: usize,
+    pub step: usize,
+    pub seconds: f64,
+    pub rows: Vec<LogRow>,
+}
+
+pub fn log_path(weights: &Path) -> PathBuf {
+    weights.with_extension("train.json")
+}
+
+/// One augmented training example: the input and the four target maps.
+pub fn augmented(
+    sample: &Sample,
+    size: usize,
+    rng: &mut Rng,
+    kind: super::InputKind,
+) -> (Vec<f32>, [Vec<f32>; 4]) {
+    let anchor = &sample.pos[(rng.f64() * sample.pos.len() as f64) as usize];
+    let spec = CropSpec {
+        cx: anchor.x + rng.range(-40.0, 40.0),
+        cy: anchor.y + rng.range(-40.0, 40.0),
+        angle_rad: rng.range(-std::f64::consts::PI, std::f64::consts::PI),
+        scale: rng.range(0.85, 1.15),
+        size,
+    };
+    let x = input(sample, &spec, kind);
+    let t = targets(&spec.rects_in_crop(&sample.pos), size);
+    (x, t)
+}
+
+/// Trains and returns the final log. `progress` gets each log row as it is made.
+pub fn train(
+    data: &Path,
+    config: &GraspFormerConfig,
+    out: &Path,
+    opts: &TrainOptions,
+    resume: bool,
+    dev: &Device,
+    mut progress: impl FnMut(&LogRow, usize),
+) -> anyhow::Result<TrainLog> {
+    use anyhow::Context;
+    let ds = Dataset::open(data)?;
+    let held: std::collections::HashSet<&str> = ds
+        .splits
+        .image_val
+        .iter()
+        .chain(&ds.splits.object_val)
+        .map(String::as_str)
+        .collect();
+    let train_entries: Vec<_> = ds
+        .entries
+        .iter()
+        .filter(|e| !held.contains(e.name.as_str()))
+        .collect();
+    let val_entries: Vec<_> = ds
+        .entries
+        .iter()
+        .filter(|e| {
+            ds.splits.image_val.contains(&e.name) && !ds.splits.object_val.contains(&e.name)
+        })
+        .take(opts.val_images)
+        .collect();
+    anyhow::ensure!(
+        !train_entries.is_empty(),
+        "{}: no training images outside the validation splits",
+        data.display()
+    );
+    let mut samples = Vec::with_capacity(train_entries.len());
+    for e in &train_entries {
+        let s = e.load()?;
+        if !s.pos.is_empty() {
+            samples.push(s);
+        }
+    }
+    anyhow::ensure!(
+        !samples.is_empty(),
+        "{}: no training image has a grasp",
+        data.display()
+    );
+    if opts.size % config.size_multiple() != 0 {
+        anyhow::bail!(
+            "--size {}: must be a multiple of {}",
+            opts.size,
+            config.size_multiple()
+        );
+    }
+
+    let mut varmap = VarMap::new();
+    let model = GraspFormer::init(config, &varmap, dev)?;
+    let mut log = TrainLog {
+        data: data.to_path_buf(),
+        config: config.clone(),
+        options: opts.clone(),
+        train_images: samples.len(),
+        step: 0,
+        seconds: 0.0,
+        rows: Vec::new(),
+    };
+    if resume {
+        let lp = log_path(out);
+        if out.exists() && lp.exists() {
+            let saved = super::graspformer::load_config(out)?;
+            anyhow::ensure!(
+                &saved == config,
+                "{}: the checkpoint's config ({}) differs from --config {}",
+                config_path(out).display(),
+                saved.name,
+                config.name
+            );
+            varmap.load(out).map_err(|e| ModelError::Corrupt {
+                path: out.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+            let text = std::fs::read_to_string(&lp)
+                .with_context(|| format!("reading {}", lp.display()))?;
+            let old: TrainLog =
+                serde_json::from_str(&text).with_context(|| format!("parsing {}", lp.display()))?;
+            log.step = old.step;
+            log.seconds = old.seconds;
+            log.rows = old.rows;
+            eprintln!("resuming {} at step {}", out.display(), log.step);
+        } else {
+            eprintln!(
+                "--resume: no checkpoint at {}, starting afresh",
+                out.display()
+            );
+        }
+    }
+    let mut opt = AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: opts.lr,
+            weight_decay: opts.weight_decay,
+            ..Default::default()
+        },
+    )?;
+    let kind = config.input;
+    let n = opts.size;
+    let c = kind.channels();
+    let mut window = (0.0, 0.0, 0.0, 0.0, 0usize, Instant::now());
+    let started = Instant::now();
+    let base_seconds = log.seconds;
+    while log.step < opts.steps {
+        let mut rng = Rng::derive(opts.seed, log.step as u64);
+        let mut xs = Vec::with_capacity(opts.batch * c * n * n);
+        let mut ts: [Vec<f32>; 4] = Default::default();
+        for _ in 0..opts.batch {
+            let s = &samples[(rng.f64() * samples.len() as f64) as usize];
+            let (x, t) = augmented(s, n, &mut rng, kind);
+            xs.extend(x);
+            for (dst, src) in ts.iter_mut().zip(t) {
+                dst.extend(src);
+            }
+        }
+        let b = opts.batch;
+        let x = Tensor::from_vec(xs, (b, c, n, n), dev)?;
+        let [tq, tc, tsn, tw] = ts.map(|t| Tensor::from_vec(t, (b, 1, n, n), dev));
+        let maps = model.forward_t(&x, true)?;
+        let mse =
+            |a: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> { (a - t)?.sqr()?.mean_all() };
+        let lq = mse(&maps.quality, &tq?)?;
+        let la = (mse(&maps.cos2, &tc?)? + mse(&maps.sin2, &tsn?)?)?;
+        let lw = mse(&maps.width, &tw?)?;
+        let [wq, wa, ww] = opts.loss_weights;
+        let loss = ((&lq * wq)? + (&la * wa)? + (&lw * ww)?)?;
+        opt.backward_step(&loss)?;
+        log.step += 1;
+        window.0 += loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        window.1 += lq.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        window.2 += la.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        window.3 += lw.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        window.4 += 1;
+        let checkpoint = log.step % opts.checkpoint_every.max(1) == 0 || log.step == opts.steps;
+        if checkpoint || log.step % 10 == 0 {
+            let k = window.4 as f64;
+            let mut row = LogRow {
+                step: log.step,
+                loss: window.0 / k,
+                loss_quality: window.1 / k,
+                loss_angle: window.2 / k,
+                loss_width: window.3 / k,
+                images_per_s: k * b as f64 / window.5.elapsed().as_secs_f64(),
+                val_top1: None,
+            };
+            if checkpoint {
+                if !val_entries.is_empty() {
+                    let r: EvalReport = evaluate(&model, &val_entries, n, dev, |_, _, _| {})?;
+                    row.val_top1 = Some(r.accuracy_top1);
+                }
+                log.seconds = base_seconds + started.elapsed().as_secs_f64();
+                log.rows.push(row.clone());
+                save(&varmap, config, out)?;
+                crate::io::write_json(&log_path(out), &log)?;
+            }
+            progress(&row, opts.steps);
+            window = (0.0, 0.0, 0.0, 0.0, 0, Instant::now());
+        }
+    }
+    Ok(log)
+}

@@ -1,0 +1,268 @@
+//! The grasp detector through its public API and the CLI: the synthetic dataset, a short
+//! training run, evaluation, and clear errors for bad models and inputs.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use candle_core::{Device, Tensor};
+use gazegrasp::eval::grasp_dataset::{generate, DatasetOptions, ObjectSet};
+use gazegrasp::grasp::data::{Dataset, Format, Split};
+use gazegrasp::grasp::graspformer::{config_path, save};
+use gazegrasp::grasp::{GraspFormer, GraspFormerConfig, InputKind, ModelError};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("gazegrasp-grasp-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn gazegrasp(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_gazegrasp"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn fails_with(args: &[&str], needles: &[&str]) {
+    let (code, _, err) = gazegrasp(args);
+    assert_eq!(code, 2, "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
+    }
+}
+
+#[test]
+fn dataset_train_and_eval_end_to_end() {
+    let d = tmp("e2e");
+    let data = d.join("data");
+    generate(
+        &data,
+        &DatasetOptions {
+            images: 6,
+            seed: 4,
+            set: ObjectSet::Train,
+            format: Format::Cornell,
+            pcd: false,
+            max_objects: 2,
+        },
+    )
+    .unwrap();
+    // Fix the splits so the test knows what is scored.
+    std::fs::write(
+        data.join("splits.json"),
+        r#"{"image_val": ["pcd0000", "pcd0001"], "object_val": ["pcd0002"]}"#,
+    )
+    .unwrap();
+    let ds = Dataset::open(&data).unwrap();
+    assert_eq!(ds.entries.len(), 6);
+    let (train, val) = ds.split(Split::Object);
+    assert_eq!((train.len(), val.len()), (5, 1));
+    let s = ds.entries[0].load().unwrap();
+    assert_eq!((s.width, s.height), (640, 480));
+    assert!(!s.pos.is_empty(), "the target object has grasps");
+    // Labels lie on the image and open at most to the Panda's 8 cm (< 200 px at 0.3 m).
+    for r in &s.pos {
+        assert!(r.x >= 0.0 && r.x < 640.0 && r.y >= 0.0 && r.y < 480.0);
+        assert!(r.width_px > 2.0 && r.width_px < 200.0, "{r:?}");
+    }
+    // Depth is metric where the sensor sees the table (0.3-0.55 m away).
+    let valid: Vec<f32> = s.depth_m.iter().copied().filter(|d| *d > 0.0).collect();
+    assert!(valid.len() > 640 * 480 / 2);
+    assert!(valid.iter().all(|d| *d > 0.15 && *d < 1.0));
+
+    // A couple of training steps through the CLI, then its evaluation.
+    let model = d.join("m.safetensors");
+    let m = model.to_str().unwrap();
+    let (code, _, err) = gazegrasp(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        m,
+        "--steps",
+        "2",
+        "--batch",
+        "1",
+        "--size",
+        "64",
+        "--checkpoint-every",
+        "1",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(model.exists() && config_path(&model).exists());
+    let (code, _, err) = gazegrasp(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        m,
+        "--steps",
+        "3",
+        "--batch",
+        "1",
+        "--size",
+        "64",
+        "--resume",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("resuming") && err.contains("at step 2"),
+        "{err}"
+    );
+    let json = d.join("eval.json");
+    let (code, out, err) = gazegrasp(&[
+        "grasp-eval",
+        "--data",
+        data.to_str().unwrap(),
+        "--model",
+        m,
+        "--split",
+        "image",
+        "--size",
+        "64",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("accuracy_top1"), "{out}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["images"].as_u64(), Some(2));
+    let top1 = v["accuracy_top1"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&top1));
+    // The run's log records the steps, the config and the losses.
+    let log: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("m.train.json")).unwrap()).unwrap();
+    assert_eq!(log["step"].as_u64(), Some(3));
+    assert_eq!(log["train_images"].as_u64(), Some(3));
+    assert!(log["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|r| r["loss"].as_f64().unwrap().is_finite()));
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn bad_models_and_inputs_give_clear_errors() {
+    let d = tmp("bad");
+    let dev = Device::Cpu;
+    // Missing weights name the path and the commands that make them.
+    let missing = d.join("none.safetensors");
+    let e = GraspFormer::load(&missing, &dev).unwrap_err().to_string();
+    assert!(
+        e.contains("none.safetensors") && e.contains("gazegrasp train"),
+        "{e}"
+    );
+
+    let cfg = GraspFormerConfig::preset("compact", InputKind::Rgbd).unwrap();
+    let vm = candle_nn::VarMap::new();
+    let m = GraspFormer::init(&cfg, &vm, &dev).unwrap();
+    let good = d.join("good.safetensors");
+    save(&vm, &cfg, &good).unwrap();
+    let loaded = GraspFormer::load(&good, &dev).unwrap();
+    let x = Tensor::randn(0f32, 1.0, (1, 4, 64, 64), &dev).unwrap();
+    let a = m
+        .predict(&x)
+        .unwrap()
+        .quality
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let b = loaded
+        .predict(&x)
+        .unwrap()
+        .quality
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert_eq!(a, b, "saved and loaded weights compute the same maps");
+
+    // Wrong channels and sizes.
+    let e = m
+        .predict(&Tensor::zeros((1, 3, 64, 64), candle_core::DType::F32, &dev).unwrap())
+        .unwrap_err();
+    assert!(
+        matches!(e, ModelError::Input { .. }) && e.to_string().contains("takes 4 channels, not 3"),
+        "{e}"
+    );
+    let e = m
+        .predict(&Tensor::zeros((1, 4, 60, 64), candle_core::DType::F32, &dev).unwrap())
+        .unwrap_err();
+    assert!(e.to_string().contains("multiples of 32"), "{e}");
+
+    // A corrupt weights file.
+    let bad = d.join("bad.safetensors");
+    std::fs::write(&bad, b"not a safetensors file").unwrap();
+    std::fs::copy(config_path(&good), config_path(&bad)).unwrap();
+    let e = GraspFormer::load(&bad, &dev).unwrap_err().to_string();
+    assert!(
+        e.contains("bad.safetensors") && e.contains("safetensors"),
+        "{e}"
+    );
+
+    // Weights of one config under another's name.
+    let tiny = GraspFormerConfig::preset("tiny", InputKind::Rgbd).unwrap();
+    std::fs::write(config_path(&good), serde_json::to_string(&tiny).unwrap()).unwrap();
+    let e = GraspFormer::load(&good, &dev).unwrap_err().to_string();
+    assert!(
+        e.contains("do not match the config") && e.contains("tensor `"),
+        "{e}"
+    );
+    // An RGB-D checkpoint loaded as depth-only.
+    let depth = GraspFormerConfig::preset("compact", InputKind::Depth).unwrap();
+    std::fs::write(config_path(&good), serde_json::to_string(&depth).unwrap()).unwrap();
+    let e = GraspFormer::load(&good, &dev).unwrap_err().to_string();
+    assert!(e.contains("patch_embed.proj.weight"), "{e}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn cli_rejects_bad_flags() {
+    let d = tmp("cli");
+    let out = d.join("x");
+    let o = out.to_str().unwrap();
+    fails_with(
+        &["grasp-dataset", "--out", o, "--set", "kitchen"],
+        &["--set kitchen", "familiar"],
+    );
+    fails_with(
+        &["grasp-dataset", "--out", o, "--format", "coco"],
+        &["--format coco"],
+    );
+    fails_with(
+        &["grasp-dataset", "--out", o, "--images", "0"],
+        &["--images 0"],
+    );
+    fails_with(
+        &["train", "--data", o, "--config", "huge"],
+        &["--config huge", "compact"],
+    );
+    fails_with(
+        &["train", "--data", o, "--input", "thermal"],
+        &["--input thermal"],
+    );
+    fails_with(&["train", "--data", o], &["not a directory"]);
+    fails_with(
+        &["grasp-eval", "--data", o, "--model", "nope.safetensors"],
+        &["nope.safetensors", "gazegrasp train"],
+    );
+    fails_with(
+        &["grasp-eval", "--data", o, "--split", "random"],
+        &["--split random"],
+    );
+    fails_with(
+        &["bench", "grasp", "--configs", "huge"],
+        &["--configs huge"],
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}
