@@ -102,6 +102,9 @@ enum Command {
         /// At most this many objects per image.
         #[arg(long, default_value_t = 3)]
         max_objects: usize,
+        /// Check this many labels (one per image, spread over the set) by physics trials.
+        #[arg(long, default_value_t = 20)]
+        confirm: usize,
     },
     /// Trains GraspFormer on a Cornell or Jacquard layout dataset.
     Train {
@@ -313,6 +316,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             format,
             pcd,
             max_objects,
+            confirm,
         } => {
             use crate::eval::grasp_dataset::{generate, DatasetOptions, ObjectSet};
             let set = ObjectSet::parse(&set)
@@ -337,6 +341,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                     format,
                     pcd,
                     max_objects,
+                    confirm,
                 },
             )?;
             println!("wrote {} files to {}", files.len(), out.display());

@@ -18,11 +18,12 @@ fn sources(dir: &Path, out: &mut Vec<(String, String)>) {
 }
 
 #[test]
-fn robot_and_eye_code_do_not_depend_on_the_simulator_or_evaluation() {
+fn robot_eye_and_grasp_code_do_not_depend_on_the_simulator_or_evaluation() {
     let mut files = Vec::new();
     sources(Path::new("src/robot"), &mut files);
     sources(Path::new("src/eye"), &mut files);
-    assert!(files.len() >= 8);
+    sources(Path::new("src/grasp"), &mut files);
+    assert!(files.len() >= 18);
     for (path, text) in files {
         for (n, line) in text.lines().enumerate() {
             let code = line.split("//").next().unwrap_or("");
@@ -32,6 +33,8 @@ fn robot_and_eye_code_do_not_depend_on_the_simulator_or_evaluation() {
                 "rapier3d",
                 "truth",
                 "crate::scene",
+                "crate::render",
+                "crate::assets",
             ] {
                 assert!(
                     !code.contains(banned),

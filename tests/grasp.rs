@@ -51,9 +51,17 @@ fn dataset_train_and_eval_end_to_end() {
             format: Format::Cornell,
             pcd: false,
             max_objects: 2,
+            confirm: 2,
         },
     )
     .unwrap();
+    // Two labels were tried in physics; the geometric labels hold.
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
+            .unwrap();
+    let checked = &manifest["confirmed_by_physics"];
+    assert_eq!(checked["trials"].as_u64(), Some(2), "{checked}");
+    assert_eq!(checked["held"].as_u64(), Some(2), "{checked}");
     // Fix the splits so the test knows what is scored.
     std::fs::write(
         data.join("splits.json"),

@@ -16,7 +16,9 @@ use rapier3d::parry::query::Ray;
 use rapier3d::prelude::{Cuboid, SharedShape};
 use serde::Serialize;
 
-use super::scripted::{extent, PAD_LENGTH_M};
+use super::scripted::{
+    extent, pick_with, top_down_grasp, PickCriteria, PAD_LENGTH_M, TCP_TO_TIP_M,
+};
 use crate::assets::{Category, ObjectLibrary};
 use crate::grasp::data::{write_cornell, write_jacquard, Format, Sample, Splits};
 use crate::grasp::rect::GraspRect;
@@ -70,6 +72,16 @@ pub struct DatasetOptions {
     /// Also write Cornell's ASCII PCD depth.
     pub pcd: bool,
     pub max_objects: usize,
+    /// Labels of the target object checked by a physics trial (pick, lift 0.10 m, hold 2 s).
+    pub confirm: usize,
+}
+
+/// Physics trials of a sample of the labels.
+#[derive(Debug, Default, Serialize)]
+pub struct Confirmation {
+    pub trials: usize,
+    pub held: usize,
+    pub failures: Vec<String>,
 }
 
 /// Opening beyond the object's chord when the fingers come down.
@@ -91,6 +103,7 @@ struct Manifest {
     object_val: Vec<String>,
     positives: usize,
     negatives: usize,
+    confirmed_by_physics: Confirmation,
 }
 
 fn scene_text(names: &[String], centre: [f64; 2], seed: u64) -> String {
@@ -134,6 +147,8 @@ fn camera_pose(target: &Point3<f64>, height_m: f64, tilt: f64, azimuth: f64, rol
 struct Labels {
     pos: Vec<GraspRect>,
     neg: Vec<GraspRect>,
+    /// The positives as grasps in the world: TCP position, closing yaw, chord width.
+    grasps: Vec<(Vector3<f64>, f64, f64)>,
 }
 
 fn top_at(
@@ -164,6 +179,7 @@ fn label_object(
     let mut labels = Labels {
         pos: Vec::new(),
         neg: Vec::new(),
+        grasps: Vec::new(),
     };
     let Some(shape) = object_compound(&world.objects[i].def.collision) else {
         return labels;
@@ -236,14 +252,11 @@ fn label_object(
             }
             // Open fingers clear of the neighbours.
             if ok {
-                let finger = Cuboid::new(
-                    vec_to_rapier(&Vector3::new(
-                        FINGER_THICKNESS_M / 2.0,
-                        FINGER_WIDTH_M / 2.0,
-                        PAD_LENGTH_M / 2.0,
-                    ))
-                    .into(),
-                );
+                let finger = Cuboid::new(vec_to_rapier(&Vector3::new(
+                    FINGER_THICKNESS_M / 2.0,
+                    FINGER_WIDTH_M / 2.0,
+                    PAD_LENGTH_M / 2.0,
+                )));
                 for side in [-1.0, 1.0] {
                     let centre = mid + d * side * (opening / 2.0 + FINGER_THICKNESS_M / 2.0);
                     let fp = Pose::from_parts(
@@ -291,6 +304,9 @@ fn label_object(
             );
             if ok {
                 labels.pos.push(rect);
+                labels
+                    .grasps
+                    .push((Vector3::new(mid.x, mid.y, tip_z + TCP_TO_TIP_M), yaw, chord));
             } else {
                 labels.neg.push(rect);
             }
@@ -335,6 +351,7 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
     let mut splits = Splits::default();
     let mut written = Vec::new();
     let (mut npos, mut nneg) = (0, 0);
+    let mut confirmation = Confirmation::default();
     let intrinsics = Intrinsics::d435i_color();
     for index in 0..opts.images {
         let mut rng = Rng::derive(opts.seed, index as u64);
@@ -398,6 +415,30 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
         let mut neg = Vec::new();
         for i in 0..world.objects.len() {
             let l = label_object(&world, i, table_z, &camera, &frame.ids, &mut rng);
+            // Every `images / confirm`-th image checks one of its target's labels in physics.
+            let stride = opts.images.div_ceil(opts.confirm.max(1));
+            if i == 0 && opts.confirm > 0 && index % stride == 0 && !l.grasps.is_empty() {
+                let (centre, yaw, chord) = l.grasps[(rng.f64() * l.grasps.len() as f64) as usize];
+                let r = pick_with(
+                    &scene,
+                    &model,
+                    0,
+                    &SimConfig::default(),
+                    &crate::robot::motion::MotionConfig::default(),
+                    &PickCriteria::default(),
+                    |w| Ok((top_down_grasp(w, &centre, yaw, chord)?, yaw.to_degrees())),
+                );
+                confirmation.trials += 1;
+                if r.held {
+                    confirmation.held += 1;
+                } else {
+                    confirmation.failures.push(format!(
+                        "{name}: {}",
+                        r.failure.unwrap_or_default(),
+                        name = chosen[0]
+                    ));
+                }
+            }
             pos.extend(subsample(l.pos, 60));
             neg.extend(subsample(l.neg, 20));
         }
@@ -456,6 +497,7 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
             object_val: object_val_names,
             positives: npos,
             negatives: nneg,
+            confirmed_by_physics: confirmation,
         },
     )?;
     written.push(mp);

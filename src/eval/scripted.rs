@@ -129,15 +129,28 @@ pub fn plan_top_down(
         }
     }
     let (_, yaw, line_centre, width) = best.ok_or("no chord near the centre of mass")?;
-    let d = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
-    let centre = Vector3::new(line_centre.x, line_centre.y, tip_z + TCP_TO_TIP_M);
     if width > PANDA_MAX_WIDTH_M - 0.004 {
         return Err(format!(
             "narrowest chord is {width:.3} m, too wide for the gripper's {PANDA_MAX_WIDTH_M} m"
         ));
     }
-    // Hand z down, y along the closing direction; choose the sign of y that
-    // keeps the wrist nearer to its middle.
+    let centre = Vector3::new(line_centre.x, line_centre.y, tip_z + TCP_TO_TIP_M);
+    Ok((
+        top_down_grasp(world, &centre, yaw, width)?,
+        yaw.to_degrees(),
+    ))
+}
+
+/// A top-down grasp with the TCP at `centre_world` and the fingers closing along `yaw`
+/// (world frame), in the robot base frame: hand z down, y along the closing direction,
+/// with the sign of y that keeps the wrist nearer to its home orientation.
+pub fn top_down_grasp(
+    world: &SimWorld,
+    centre_world: &Vector3<f64>,
+    yaw: f64,
+    width_m: f64,
+) -> Result<Grasp, String> {
+    let d = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
     let base_from_world = world.world_from_base.inverse();
     let candidates = [d, -d].map(|y| {
         let z = -Vector3::z();
@@ -145,27 +158,23 @@ pub fn plan_top_down(
         let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
             Matrix3::from_columns(&[x, y, z]),
         ));
-        base_from_world * Pose::from_parts(centre.into(), r)
+        base_from_world * Pose::from_parts((*centre_world).into(), r)
     });
     let chain = Chain::panda_arm(&world.model).map_err(|e| e.to_string())?;
     let home_tcp = chain
         .forward(&world.arm_state().0)
         .map_err(|e| e.to_string())?;
-    let pick = candidates
-        .into_iter()
-        .min_by(|a, b| {
-            a.rotation
-                .angle_to(&home_tcp.rotation)
-                .total_cmp(&b.rotation.angle_to(&home_tcp.rotation))
-        })
-        .expect("two candidates");
-    Ok((
-        Grasp {
-            base_from_tcp: pick,
-            width_m: width,
-        },
-        yaw.to_degrees(),
-    ))
+    let [a, b] = candidates;
+    let pick = if a.rotation.angle_to(&home_tcp.rotation) <= b.rotation.angle_to(&home_tcp.rotation)
+    {
+        a
+    } else {
+        b
+    };
+    Ok(Grasp {
+        base_from_tcp: pick,
+        width_m,
+    })
 }
 
 /// The object's extent along `d` on the line through `line` (and on the two
@@ -220,6 +229,23 @@ pub fn pick_one(
     motion: &MotionConfig,
     criteria: &PickCriteria,
 ) -> PickResult {
+    let table_z = scene.file.table.top_z;
+    pick_with(scene, model, index, sim, motion, criteria, |w| {
+        plan_top_down(w, index, table_z)
+    })
+}
+
+/// Picks object `index` in a fresh world with the grasp `plan` makes once everything has
+/// come to rest (a grasp and its yaw in degrees, or why there is none).
+pub fn pick_with(
+    scene: &Scene,
+    model: &RobotModel,
+    index: usize,
+    sim: &SimConfig,
+    motion: &MotionConfig,
+    criteria: &PickCriteria,
+    plan: impl FnOnce(&SimWorld) -> Result<(Grasp, f64), String>,
+) -> PickResult {
     let o = &scene.objects[index];
     let mut result = PickResult {
         name: o.def.name.clone(),
@@ -253,7 +279,7 @@ pub fn pick_one(
         arm.world.step();
     }
     let z0 = arm.world.object_com(index).z;
-    let planned = plan_top_down(&arm.world, index, scene.file.table.top_z);
+    let planned = plan(&arm.world);
     let (grasp, yaw) = match planned {
         Ok(g) => g,
         Err(e) => {

@@ -112,7 +112,7 @@ impl GraspFormerConfig {
             return Err("patch_size, embed_dim and window_size must be positive".into());
         }
         for i in 0..4 {
-            if self.num_heads[i] == 0 || self.stage_dim(i) % self.num_heads[i] != 0 {
+            if self.num_heads[i] == 0 || !self.stage_dim(i).is_multiple_of(self.num_heads[i]) {
                 return Err(format!(
                     "num_heads[{i}] = {} must divide the stage's {} channels",
                     self.num_heads[i],
@@ -123,7 +123,7 @@ impl GraspFormerConfig {
                 return Err(format!("depths[{i}] must be at least 1"));
             }
         }
-        if !(self.mlp_ratio > 0.0) {
+        if self.mlp_ratio.is_nan() || self.mlp_ratio <= 0.0 {
             return Err(format!("mlp_ratio {} must be positive", self.mlp_ratio));
         }
         if self.decoder_dim == 0 || self.head_dim == 0 {

@@ -97,7 +97,7 @@ pub fn local_maxima(map: &[f32], h: usize, w: usize, r: usize, min: f32) -> Vec<
     for y in 0..h {
         for x in 0..w {
             let v = map[y * w + x];
-            if !(v >= min) {
+            if v.is_nan() || v < min {
                 continue;
             }
             let mut is_max = true;

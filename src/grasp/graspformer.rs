@@ -16,7 +16,7 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 
 use super::config::GraspFormerConfig;
-use super::nn::{gelu, linear, Linear};
+use super::nn::{gelu, linear, linear_with_bias, Linear};
 use super::swin::SwinBackbone;
 
 /// The maps the heads predict, each `(b, 1, H, W)`.
@@ -116,9 +116,11 @@ pub struct GraspFormer {
     backbone: SwinBackbone,
     pyramid: FusionPyramid,
     head_hidden: Linear,
-    /// The four 1x1 heads in one layer: quality, cos 2θ, sin 2θ, width, each as
-    /// `patch_size^2` sub-pixels.
-    heads: Linear,
+    /// The four 1x1 heads: quality, cos 2θ, sin 2θ, width, each as `patch_size^2`
+    /// sub-pixels. Quality and width start near the share of pixels that are grasps
+    /// (biases of -3 and -2.5 before the sigmoid), so training does not spend its first
+    /// thousands of steps walking the biases down from 0.5.
+    heads: [Linear; 4],
     upscale: usize,
 }
 
@@ -150,7 +152,12 @@ impl GraspFormer {
             backbone: SwinBackbone::new(config, vb.pp("backbone"))?,
             pyramid: FusionPyramid::new(config, vb.pp("pyramid"))?,
             head_hidden: linear(d, hd * 4, true, vb.pp("head.hidden"))?,
-            heads: linear(hd * 4, 4 * p * p, true, vb.pp("head.out"))?,
+            heads: [
+                linear_with_bias(hd * 4, p * p, Some(-3.0), vb.pp("head.quality"))?,
+                linear_with_bias(hd * 4, p * p, Some(0.0), vb.pp("head.cos2"))?,
+                linear_with_bias(hd * 4, p * p, Some(0.0), vb.pp("head.sin2"))?,
+                linear_with_bias(hd * 4, p * p, Some(-2.5), vb.pp("head.width"))?,
+            ],
             upscale: p,
         })
     }
@@ -188,7 +195,8 @@ impl GraspFormer {
             )));
         }
         let m = self.config.size_multiple();
-        if dims[2] == 0 || dims[3] == 0 || dims[2] % m != 0 || dims[3] % m != 0 {
+        if dims[2] == 0 || dims[3] == 0 || !dims[2].is_multiple_of(m) || !dims[3].is_multiple_of(m)
+        {
             return Err(bad(format!(
                 "height and width must be positive multiples of {m}"
             )));
@@ -201,7 +209,12 @@ impl GraspFormer {
         let features = self.backbone.forward_t(x, train)?;
         let y = self.pyramid.forward(&features)?;
         let y = gelu(&self.head_hidden.forward(&y)?)?;
-        let maps = pixel_shuffle_cl(&self.heads.forward(&y)?, self.upscale)?;
+        let outs = self
+            .heads
+            .iter()
+            .map(|h| h.forward(&y))
+            .collect::<Result<Vec<_>>>()?;
+        let maps = pixel_shuffle_cl(&Tensor::cat(&outs, 3)?, self.upscale)?;
         Ok(GraspMaps {
             quality: candle_nn::ops::sigmoid(&maps.narrow(1, 0, 1)?)?,
             cos2: maps.narrow(1, 1, 1)?,
@@ -413,7 +426,7 @@ mod tests {
         let (h, w) = (2, 3);
         let mut v = vec![0f32; h * w * 64];
         // map 2, cell (1, 0), sub-pixel (2, 3) -> pixel (4 + 2, 0 + 3)
-        v[(w + 0) * 64 + 2 * 16 + 2 * 4 + 3] = 1.0;
+        v[w * 64 + 2 * 16 + 2 * 4 + 3] = 1.0;
         let x = Tensor::from_vec(v, (1, h, w, 64), &dev).unwrap();
         let y = pixel_shuffle_cl(&x, 4).unwrap();
         assert_eq!(y.dims(), &[1, 4, 8, 12]);

@@ -90,15 +90,24 @@ impl Linear {
 
 /// A linear layer with weights drawn from N(0, 0.02) as in Swin, and zero biases.
 pub fn linear(in_dim: usize, out_dim: usize, bias: bool, vb: VarBuilder) -> Result<Linear> {
+    linear_with_bias(in_dim, out_dim, bias.then_some(0.0), vb)
+}
+
+/// A linear layer whose bias starts at `bias` (none if `None`).
+pub fn linear_with_bias(
+    in_dim: usize,
+    out_dim: usize,
+    bias: Option<f64>,
+    vb: VarBuilder,
+) -> Result<Linear> {
     let init = candle_nn::Init::Randn {
         mean: 0.0,
         stdev: 0.02,
     };
     let weight = vb.get_with_hints((out_dim, in_dim), "weight", init)?;
-    let bias = if bias {
-        Some(vb.get_with_hints(out_dim, "bias", candle_nn::Init::Const(0.0))?)
-    } else {
-        None
+    let bias = match bias {
+        Some(b) => Some(vb.get_with_hints(out_dim, "bias", candle_nn::Init::Const(b))?),
+        None => None,
     };
     Ok(Linear { weight, bias })
 }

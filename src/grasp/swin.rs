@@ -412,6 +412,7 @@ mod tests {
     /// The mask, computed naively: after the cyclic shift, two tokens of a window may
     /// attend to each other iff both or neither were wrapped around, in rows and in columns.
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn shifted_mask_matches_naive() {
         let dev = Device::Cpu;
         for (h, w, ws, shift) in [(14, 14, 7, 3), (21, 14, 7, 3), (8, 12, 4, 2)] {

@@ -32,6 +32,8 @@ pub struct TrainOptions {
     /// Loss weights: quality, angle (cos and sin together), width.
     pub loss_weights: [f64; 3],
     pub checkpoint_every: usize,
+    /// The learning rate rises linearly over this many steps.
+    pub warmup_steps: usize,
     pub seed: u64,
     /// Validation images scored at each checkpoint (0: none).
     pub val_images: usize,
@@ -47,6 +49,7 @@ impl Default for TrainOptions {
             weight_decay: 0.01,
             loss_weights: [1.0, 1.0, 1.0],
             checkpoint_every: 100,
+            warmup_steps: 100,
             seed: 0,
             val_images: 40,
         }
@@ -150,7 +153,7 @@ pub fn train(
         "{}: no training image has a grasp",
         data.display()
     );
-    if opts.size % config.size_multiple() != 0 {
+    if !opts.size.is_multiple_of(config.size_multiple()) {
         anyhow::bail!(
             "--size {}: must be a multiple of {}",
             opts.size,
@@ -236,6 +239,8 @@ pub fn train(
         let lw = mse(&maps.width, &tw?)?;
         let [wq, wa, ww] = opts.loss_weights;
         let loss = ((&lq * wq)? + (&la * wa)? + (&lw * ww)?)?;
+        let warm = ((log.step + 1) as f64 / opts.warmup_steps.max(1) as f64).min(1.0);
+        opt.set_learning_rate(opts.lr * warm);
         opt.backward_step(&loss)?;
         log.step += 1;
         window.0 += loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
@@ -243,8 +248,9 @@ pub fn train(
         window.2 += la.to_dtype(DType::F64)?.to_scalar::<f64>()?;
         window.3 += lw.to_dtype(DType::F64)?.to_scalar::<f64>()?;
         window.4 += 1;
-        let checkpoint = log.step % opts.checkpoint_every.max(1) == 0 || log.step == opts.steps;
-        if checkpoint || log.step % 10 == 0 {
+        let checkpoint =
+            log.step.is_multiple_of(opts.checkpoint_every.max(1)) || log.step == opts.steps;
+        if checkpoint || log.step.is_multiple_of(10) {
             let k = window.4 as f64;
             let mut row = LogRow {
                 step: log.step,
