@@ -1,9 +1,11 @@
 #![doc = include_str!("../README.md")]
 
 pub mod assets;
+pub mod camera;
 pub mod cli;
 pub mod eval;
 pub mod eye;
+pub mod fusion;
 pub mod grasp;
 pub mod io;
 pub mod math;

@@ -18,12 +18,16 @@ fn sources(dir: &Path, out: &mut Vec<(String, String)>) {
 }
 
 #[test]
-fn robot_eye_and_grasp_code_do_not_depend_on_the_simulator_or_evaluation() {
+fn perception_and_control_code_do_not_depend_on_the_simulator_or_evaluation() {
     let mut files = Vec::new();
     sources(Path::new("src/robot"), &mut files);
     sources(Path::new("src/eye"), &mut files);
     sources(Path::new("src/grasp"), &mut files);
-    assert!(files.len() >= 18);
+    files.push((
+        "src/fusion.rs".into(),
+        std::fs::read_to_string("src/fusion.rs").expect("read"),
+    ));
+    assert!(files.len() >= 19);
     for (path, text) in files {
         for (n, line) in text.lines().enumerate() {
             let code = line.split("//").next().unwrap_or("");

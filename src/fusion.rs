@@ -1,0 +1,524 @@
+//! Fusion of gaze and grasp (the paper's section III-C): the gaze point, projected into
+//! the D435i colour image, becomes an attention map whose spread is the tracker's
+//! uncertainty; the grasp quality map is weighed by it and restricted to the surface under
+//! the gaze, found from depth and colour alone (region growing from the gaze pixel over
+//! continuous depth, off the support plane fitted by RANSAC); the best pixel gives the
+//! grasp, which is deprojected with depth, intrinsics and the hand-eye extrinsics into the
+//! robot base.
+//!
+//! It sees what a real RGB-D sensor gives: aligned depth in metres, colour, intrinsics and
+//! `base_from_camera`. It never sees the simulator's masks or poses.
+
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::Intrinsics;
+use crate::grasp::crop::CropSpec;
+use crate::grasp::decode::{angle_from_components, gaussian_blur, MapSet};
+use crate::grasp::graspformer::WIDTH_SCALE_PX;
+use crate::grasp::rect::GraspRect;
+use crate::math::Pose;
+use crate::rng::Rng;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FusionConfig {
+    /// Neighbouring pixels belong to one surface if their depths differ by less than this.
+    pub depth_step_m: f64,
+    /// Pixels this close to the support plane are the table.
+    pub plane_tolerance_m: f64,
+    /// Neighbours whose colours differ (sum of absolute RGB differences) by more than this
+    /// belong to different surfaces, unless their depths agree within a quarter step.
+    pub colour_step: u32,
+    /// The attention map's spread never drops below this (pixels).
+    pub min_sigma_px: f64,
+    /// Smoothed quality below this is no grasp.
+    pub min_quality: f32,
+    pub quality_sigma_px: f32,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        Self {
+            depth_step_m: 0.006,
+            plane_tolerance_m: 0.006,
+            colour_step: 90,
+            min_sigma_px: 4.0,
+            min_quality: 0.1,
+            quality_sigma_px: 2.0,
+        }
+    }
+}
+
+/// Where the user looks, in the colour image, and how sure the tracker is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GazeInImage {
+    pub u: f64,
+    pub v: f64,
+    pub sigma_px: f64,
+}
+
+/// One RGB-D frame as the sensor gives it.
+#[derive(Debug, Clone, Copy)]
+pub struct RgbdView<'a> {
+    pub width: usize,
+    pub height: usize,
+    /// RGB8.
+    pub rgb: &'a [u8],
+    /// Metres; 0 where there is no depth.
+    pub depth_m: &'a [f32],
+    pub intrinsics: &'a Intrinsics,
+}
+
+/// A plane `normal . p = offset` in the camera frame, `normal` towards the camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plane {
+    pub normal: Vector3<f64>,
+    pub offset: f64,
+}
+
+impl Plane {
+    pub fn distance(&self, p: &Point3<f64>) -> f64 {
+        self.normal.dot(&p.coords) - self.offset
+    }
+}
+
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum FusionError {
+    #[error("the gaze point ({u:.0}, {v:.0}) is outside the {w}x{h} image")]
+    GazeOffImage { u: f64, v: f64, w: usize, h: usize },
+    #[error("no support plane in the depth image")]
+    NoPlane,
+    #[error("no surface above the table within {radius_px:.0} px of the gaze")]
+    NoSurface { radius_px: f64 },
+    #[error("no grasp above threshold on the gazed surface (best quality {best:.2})")]
+    NoGrasp { best: f32 },
+    #[error("no depth at the grasp centre ({u:.0}, {v:.0})")]
+    NoDepth { u: f64, v: f64 },
+}
+
+/// The dominant plane of the depth image (RANSAC over a sparse grid of points, refined by
+/// least squares on its inliers).
+pub fn support_plane(view: &RgbdView, tolerance_m: f64, seed: u64) -> Option<Plane> {
+    let k = view.intrinsics;
+    let mut pts = Vec::new();
+    for v in (0..view.height).step_by(8) {
+        for u in (0..view.width).step_by(8) {
+            let d = view.depth_m[v * view.width + u];
+            if d > 0.0 && d.is_finite() {
+                pts.push(k.deproject(u as f64, v as f64, d as f64));
+            }
+        }
+    }
+    if pts.len() < 30 {
+        return None;
+    }
+    let mut rng = Rng::new(seed);
+    let mut best: Option<(usize, Plane)> = None;
+    for _ in 0..200 {
+        let pick = |r: &mut Rng| pts[(r.f64() * pts.len() as f64) as usize];
+        let (a, b, c) = (pick(&mut rng), pick(&mut rng), pick(&mut rng));
+        let Some(mut n) = (b - a).cross(&(c - a)).try_normalize(1e-9) else {
+            continue;
+        };
+        if n.z > 0.0 {
+            n = -n;
+        }
+        let plane = Plane {
+            normal: n,
+            offset: n.dot(&a.coords),
+        };
+        let inliers = pts
+            .iter()
+            .filter(|p| plane.distance(p).abs() < tolerance_m)
+            .count();
+        if best.as_ref().is_none_or(|b| inliers > b.0) {
+            best = Some((inliers, plane));
+        }
+    }
+    let (_, plane) = best?;
+    // Least-squares refinement: the smallest principal axis of the inliers.
+    let inl: Vec<&Point3<f64>> = pts
+        .iter()
+        .filter(|p| plane.distance(p).abs() < tolerance_m)
+        .collect();
+    let mean = inl.iter().fold(Vector3::zeros(), |s, p| s + p.coords) / inl.len() as f64;
+    let mut cov = nalgebra::Matrix3::zeros();
+    for p in &inl {
+        let d = p.coords - mean;
+        cov += d * d.transpose();
+    }
+    let eig = cov.symmetric_eigen();
+    let i = eig.eigenvalues.imin();
+    let mut n: Vector3<f64> = eig.eigenvectors.column(i).into();
+    if n.z > 0.0 {
+        n = -n;
+    }
+    Some(Plane {
+        normal: n,
+        offset: n.dot(&mean),
+    })
+}
+
+/// The surface under the gaze: pixels connected to the seed through continuous depth (and
+/// colour where depth alone cannot tell), off the support plane. The seed is the pixel
+/// nearest to the gaze that is off the plane, within `radius_px`.
+pub fn surface_region(
+    view: &RgbdView,
+    plane: &Plane,
+    gaze: &GazeInImage,
+    radius_px: f64,
+    cfg: &FusionConfig,
+) -> Result<Vec<bool>, FusionError> {
+    let (w, h) = (view.width, view.height);
+    let k = view.intrinsics;
+    let off_plane = |i: usize| -> bool {
+        let d = view.depth_m[i];
+        d > 0.0
+            && d.is_finite()
+            && plane.distance(&k.deproject((i % w) as f64, (i / w) as f64, d as f64))
+                > cfg.plane_tolerance_m
+    };
+    // The seed: nearest off-plane pixel to the gaze.
+    let (gu, gv) = (gaze.u.round() as isize, gaze.v.round() as isize);
+    let r = radius_px.ceil() as isize;
+    let mut seed: Option<(f64, usize)> = None;
+    for dv in -r..=r {
+        for du in -r..=r {
+            let (u, v) = (gu + du, gv + dv);
+            let d2 = (du * du + dv * dv) as f64;
+            if u < 0 || v < 0 || u >= w as isize || v >= h as isize || d2 > radius_px * radius_px {
+                continue;
+            }
+            let i = v as usize * w + u as usize;
+            if seed.as_ref().is_none_or(|s| d2 < s.0) && off_plane(i) {
+                seed = Some((d2, i));
+            }
+        }
+    }
+    let Some((_, seed)) = seed else {
+        return Err(FusionError::NoSurface { radius_px });
+    };
+    let mut mask = vec![false; w * h];
+    let mut stack = vec![seed];
+    mask[seed] = true;
+    let colour = |i: usize| [view.rgb[3 * i], view.rgb[3 * i + 1], view.rgb[3 * i + 2]];
+    while let Some(i) = stack.pop() {
+        let (u, v) = (i % w, i / w);
+        let di = view.depth_m[i] as f64;
+        let ci = colour(i);
+        let mut visit = |j: usize| {
+            if mask[j] || !off_plane(j) {
+                return;
+            }
+            let dd = (view.depth_m[j] as f64 - di).abs();
+            if dd >= cfg.depth_step_m {
+                return;
+            }
+            let cj = colour(j);
+            let cdiff: u32 = (0..3)
+                .map(|c| (ci[c] as i32 - cj[c] as i32).unsigned_abs())
+                .sum();
+            if cdiff > cfg.colour_step && dd > cfg.depth_step_m / 4.0 {
+                return;
+            }
+            mask[j] = true;
+            stack.push(j);
+        };
+        if u > 0 {
+            visit(i - 1);
+        }
+        if u + 1 < w {
+            visit(i + 1);
+        }
+        if v > 0 {
+            visit(i - w);
+        }
+        if v + 1 < h {
+            visit(i + w);
+        }
+    }
+    Ok(mask)
+}
+
+/// The attention map: a Gaussian around the gaze pixel.
+pub fn attention_at(gaze: &GazeInImage, u: f64, v: f64, cfg: &FusionConfig) -> f64 {
+    let s = gaze.sigma_px.max(cfg.min_sigma_px);
+    (-((u - gaze.u).powi(2) + (v - gaze.v).powi(2)) / (2.0 * s * s)).exp()
+}
+
+/// The chosen grasp, in image pixels, and why it won.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Choice {
+    pub rect: GraspRect,
+    pub quality: f32,
+    pub attention: f64,
+    pub score: f64,
+}
+
+/// The best grasp of a crop's maps on the gazed surface: arg max of smoothed quality times
+/// attention over the region's pixels.
+pub fn choose(
+    maps: &MapSet,
+    spec: &CropSpec,
+    region: &[bool],
+    view: &RgbdView,
+    gaze: &GazeInImage,
+    cfg: &FusionConfig,
+) -> Result<Choice, FusionError> {
+    let (mh, mw) = (maps.h, maps.w);
+    let q = gaussian_blur(&maps.quality, mh, mw, cfg.quality_sigma_px);
+    let mut best: Option<(f64, usize, f64)> = None;
+    let mut best_q = 0f32;
+    for y in 0..mh {
+        for x in 0..mw {
+            let (u, v) = spec.to_source(x as f64 + 0.5, y as f64 + 0.5);
+            let (ui, vi) = (u.floor() as isize, v.floor() as isize);
+            if ui < 0 || vi < 0 || ui >= view.width as isize || vi >= view.height as isize {
+                continue;
+            }
+            if !region[vi as usize * view.width + ui as usize] {
+                continue;
+            }
+            let qi = q[y * mw + x];
+            best_q = best_q.max(qi);
+            if qi < cfg.min_quality {
+                continue;
+            }
+            let a = attention_at(gaze, u, v, cfg);
+            let score = qi as f64 * a;
+            if best.as_ref().is_none_or(|b| score > b.0) {
+                best = Some((score, y * mw + x, a));
+            }
+        }
+    }
+    let Some((score, i, attention)) = best else {
+        return Err(FusionError::NoGrasp { best: best_q });
+    };
+    let c = gaussian_blur(&maps.cos2, mh, mw, 1.0)[i];
+    let s = gaussian_blur(&maps.sin2, mh, mw, 1.0)[i];
+    let width = gaussian_blur(&maps.width, mh, mw, 1.0)[i].max(0.0) * WIDTH_SCALE_PX;
+    let rect = GraspRect::new(
+        (i % mw) as f64,
+        (i / mw) as f64,
+        angle_from_components(c, s),
+        width as f64,
+        width as f64 / 2.0,
+    );
+    Ok(Choice {
+        rect: spec.rect_to_source(&rect),
+        quality: q[i],
+        attention,
+        score,
+    })
+}
+
+/// A top-down grasp in the robot base: the surface point under the grasp centre, the
+/// closing direction's yaw, the opening, and the support plane's height there.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GraspInBase {
+    pub surface_point_base: [f64; 3],
+    pub yaw_rad: f64,
+    pub width_m: f64,
+    pub table_z_base: f64,
+}
+
+/// Deprojects an image grasp into the base frame.
+pub fn grasp_in_base(
+    rect: &GraspRect,
+    view: &RgbdView,
+    plane: &Plane,
+    base_from_camera: &Pose,
+) -> Result<GraspInBase, FusionError> {
+    let (w, h) = (view.width as isize, view.height as isize);
+    let (cu, cv) = (rect.x.round() as isize, rect.y.round() as isize);
+    let mut ds: Vec<f32> = Vec::new();
+    for dv in -2..=2 {
+        for du in -2..=2 {
+            let (u, v) = (cu + du, cv + dv);
+            if u >= 0 && v >= 0 && u < w && v < h {
+                let d = view.depth_m[(v * w + u) as usize];
+                if d > 0.0 && d.is_finite() {
+                    ds.push(d);
+                }
+            }
+        }
+    }
+    if ds.is_empty() {
+        return Err(FusionError::NoDepth {
+            u: rect.x,
+            v: rect.y,
+        });
+    }
+    ds.sort_by(f32::total_cmp);
+    // The nearest quartile: the object's top rather than the table at its edge.
+    let depth = ds[ds.len() / 4] as f64;
+    let k = view.intrinsics;
+    let centre = k.deproject(rect.x, rect.y, depth);
+    let (s, c) = rect.angle_rad.sin_cos();
+    let half = rect.width_px / 2.0;
+    let p1 = k.deproject(rect.x - c * half, rect.y - s * half, depth);
+    let p2 = k.deproject(rect.x + c * half, rect.y + s * half, depth);
+    let centre_b = base_from_camera * centre;
+    let dir_b = base_from_camera.rotation * (p2 - p1);
+    // The table under the grasp: the plane point straight below the centre in the base.
+    let n_b = base_from_camera.rotation * plane.normal;
+    let p0_b = base_from_camera * Point3::from(plane.normal * plane.offset);
+    let table_z = if n_b.z.abs() > 1e-6 {
+        p0_b.z - (n_b.x * (centre_b.x - p0_b.x) + n_b.y * (centre_b.y - p0_b.y)) / n_b.z
+    } else {
+        p0_b.z
+    };
+    Ok(GraspInBase {
+        surface_point_base: [centre_b.x, centre_b.y, centre_b.z],
+        yaw_rad: dir_b.y.atan2(dir_b.x),
+        width_m: (p2 - p1).norm(),
+        table_z_base: table_z,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A camera 0.5 m above a table looking straight down, a 6x4 cm box 5 cm tall at the
+    /// image centre and a second box to the right.
+    fn scene() -> (Intrinsics, Vec<f32>, Vec<u8>) {
+        let k = Intrinsics::d435i_color();
+        let (w, h) = (k.width as usize, k.height as usize);
+        let mut depth = vec![0.5f32; w * h];
+        let mut rgb = vec![120u8; w * h * 3];
+        for v in 0..h {
+            for u in 0..w {
+                let x = (u as f64 - k.cx) / k.fx * 0.45;
+                let y = (v as f64 - k.cy) / k.fy * 0.45;
+                let i = v * w + u;
+                if x.abs() < 0.03 && y.abs() < 0.02 {
+                    depth[i] = 0.45;
+                    rgb[3 * i] = 200;
+                } else if (x - 0.09).abs() < 0.02 && y.abs() < 0.02 {
+                    depth[i] = 0.46;
+                    rgb[3 * i + 2] = 220;
+                }
+            }
+        }
+        (k, depth, rgb)
+    }
+
+    #[test]
+    fn plane_region_and_deprojection() {
+        let (k, depth, rgb) = scene();
+        let view = RgbdView {
+            width: k.width as usize,
+            height: k.height as usize,
+            rgb: &rgb,
+            depth_m: &depth,
+            intrinsics: &k,
+        };
+        let cfg = FusionConfig::default();
+        let plane = support_plane(&view, cfg.plane_tolerance_m, 1).unwrap();
+        assert!(
+            (plane.normal.z + 1.0).abs() < 1e-6 && (plane.offset + 0.5).abs() < 1e-6,
+            "{plane:?}"
+        );
+        // Looking at the table just off the box's edge still finds the box.
+        let gaze = GazeInImage {
+            u: k.cx + 0.034 / 0.45 * k.fx,
+            v: k.cy,
+            sigma_px: 10.0,
+        };
+        let region = surface_region(&view, &plane, &gaze, 30.0, &cfg).unwrap();
+        let area = region.iter().filter(|m| **m).count() as f64;
+        let expect = (0.06 / 0.45 * k.fx) * (0.04 / 0.45 * k.fy);
+        assert!((area / expect - 1.0).abs() < 0.05, "{area} vs {expect}");
+        // The neighbour is another region.
+        let nb = (k.cy as usize) * k.width as usize + (k.cx + 0.09 / 0.45 * k.fx) as usize;
+        assert!(!region[nb]);
+        // Far from any object: no surface.
+        let far = GazeInImage {
+            u: 20.0,
+            v: 20.0,
+            sigma_px: 5.0,
+        };
+        assert!(matches!(
+            surface_region(&view, &plane, &far, 10.0, &cfg),
+            Err(FusionError::NoSurface { .. })
+        ));
+
+        // A grasp across the box's short side, camera at the base origin looking down.
+        let base_from_camera = Pose::from_parts(
+            nalgebra::Translation3::new(0.0, 0.0, 0.5),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        );
+        let rect = GraspRect::new(
+            k.cx,
+            k.cy,
+            std::f64::consts::FRAC_PI_2,
+            0.04 / 0.45 * k.fy,
+            10.0,
+        );
+        let g = grasp_in_base(&rect, &view, &plane, &base_from_camera).unwrap();
+        assert!((g.surface_point_base[2] - 0.05).abs() < 1e-6, "{g:?}");
+        assert!(g.table_z_base.abs() < 1e-6);
+        assert!((g.width_m - 0.04).abs() < 1e-3);
+        // Image +y (down) is base -y for this camera.
+        assert!(
+            crate::grasp::rect::angle_between_lines(g.yaw_rad, std::f64::consts::FRAC_PI_2) < 1e-6
+        );
+    }
+
+    #[test]
+    fn choice_follows_the_gaze_among_equal_grasps() {
+        let (k, depth, rgb) = scene();
+        let view = RgbdView {
+            width: k.width as usize,
+            height: k.height as usize,
+            rgb: &rgb,
+            depth_m: &depth,
+            intrinsics: &k,
+        };
+        let cfg = FusionConfig::default();
+        let region = vec![true; view.width * view.height];
+        let spec = CropSpec::centred(k.cx.round(), k.cy.round(), 64);
+        let n = 64;
+        let mut m = MapSet {
+            h: n,
+            w: n,
+            quality: vec![0.0; n * n],
+            cos2: vec![1.0; n * n],
+            sin2: vec![0.0; n * n],
+            width: vec![0.2; n * n],
+        };
+        for &(x, y) in &[(16usize, 32usize), (48, 32)] {
+            for dy in 0..3 {
+                for dx in 0..3 {
+                    m.quality[(y + dy - 1) * n + x + dx - 1] = 0.9;
+                }
+            }
+        }
+        for (gu, want) in [(spec.cx - 16.0, 16.0), (spec.cx + 16.0, 48.0)] {
+            let gaze = GazeInImage {
+                u: gu,
+                v: spec.cy,
+                sigma_px: 8.0,
+            };
+            let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+            let (x, _) = spec.to_crop(c.rect.x, c.rect.y);
+            assert!((x - want).abs() < 1.5, "gaze at {gu}: chose {x}");
+        }
+        let none = MapSet {
+            quality: vec![0.05; n * n],
+            ..m
+        };
+        let gaze = GazeInImage {
+            u: spec.cx,
+            v: spec.cy,
+            sigma_px: 8.0,
+        };
+        assert!(matches!(
+            choose(&none, &spec, &region, &view, &gaze, &cfg),
+            Err(FusionError::NoGrasp { .. })
+        ));
+    }
+}
