@@ -135,3 +135,53 @@ fn pupil_command_reads_files_and_rejects_bad_ones() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("8x8"));
 }
+
+/// Fuzz-style: many images of random sizes and contents never panic; black, white, flat
+/// grey and noise images report no pupil with confidence 0.
+#[test]
+fn random_images_never_panic_and_featureless_ones_have_no_pupil() {
+    let mut rng = gazegrasp::rng::Rng::new(77);
+    let cfg = gazegrasp::eye::pupil::PupilConfig::default();
+    for k in 0..240 {
+        let w = 32 + (rng.f64() * 380.0) as usize;
+        let h = 32 + (rng.f64() * 380.0) as usize;
+        let kind = k % 6;
+        let px: Vec<f32> = (0..w * h)
+            .map(|_| match kind {
+                0 => 0.0,
+                1 => 1.0,
+                2 => 0.5,
+                3 => rng.f64() as f32,
+                4 => (0.5 + 0.05 * rng.normal()).clamp(0.0, 1.0) as f32,
+                // Random blobs and stripes: anything may be found, but no panic.
+                _ => 0.0,
+            })
+            .collect();
+        let mut px = px;
+        if kind == 5 {
+            for _ in 0..(1 + (rng.f64() * 6.0) as usize) {
+                let (cx, cy) = (rng.f64() * w as f64, rng.f64() * h as f64);
+                let r = 2.0 + rng.f64() * 80.0;
+                let v = rng.f64() as f32;
+                for y in 0..h {
+                    for x in 0..w {
+                        if (x as f64 - cx).hypot(y as f64 - cy) < r {
+                            px[y * w + x] = v;
+                        }
+                    }
+                }
+            }
+        }
+        let img = gazegrasp::eye::image::Gray::new(w, h, px).expect("valid size");
+        let obs = gazegrasp::eye::pupil::detect(&img, &cfg);
+        assert!(obs.confidence.is_finite() && (0.0..=1.0).contains(&obs.confidence));
+        if kind < 5 {
+            assert!(
+                obs.ellipse.is_none(),
+                "image {k} ({w}x{h}, kind {kind}) found {:?}",
+                obs.ellipse
+            );
+            assert_eq!(obs.confidence, 0.0, "image {k} kind {kind}");
+        }
+    }
+}

@@ -352,6 +352,7 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
     let mut written = Vec::new();
     let (mut npos, mut nneg) = (0, 0);
     let mut confirmation = Confirmation::default();
+    let mut pending_checks = 0usize;
     let intrinsics = Intrinsics::d435i_color();
     for index in 0..opts.images {
         let mut rng = Rng::derive(opts.seed, index as u64);
@@ -415,10 +416,22 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
         let mut neg = Vec::new();
         for i in 0..world.objects.len() {
             let l = label_object(&world, i, table_z, &camera, &frame.ids, &mut rng);
-            // Every `images / confirm`-th image checks one of its target's labels in physics.
+            // Every `images / confirm`-th image checks one of its target's labels in physics
+            // (or the next image whose target has labels).
             let stride = opts.images.div_ceil(opts.confirm.max(1));
-            if i == 0 && opts.confirm > 0 && index % stride == 0 && !l.grasps.is_empty() {
-                let (centre, yaw, chord) = l.grasps[(rng.f64() * l.grasps.len() as f64) as usize];
+            if i == 0 && opts.confirm > 0 && index.is_multiple_of(stride) {
+                pending_checks += 1;
+            }
+            if i == 0
+                && pending_checks > 0
+                && confirmation.trials < opts.confirm
+                && !l.grasps.is_empty()
+            {
+                pending_checks -= 1;
+                // Its own random stream, so that the images do not depend on --confirm.
+                let mut pick_rng = Rng::derive(opts.seed ^ 0xC0_4F_1E, index as u64);
+                let (centre, yaw, chord) =
+                    l.grasps[(pick_rng.f64() * l.grasps.len() as f64) as usize];
                 let r = pick_with(
                     &scene,
                     &model,

@@ -358,19 +358,17 @@ mod tests {
                 let s = 56 >> i;
                 assert_eq!(t.dims(), &[1, s, s, cfg.stage_dim(i)], "{name} stage {i}");
             }
-            if name == "compact" {
-                let maps = m.predict(&x).unwrap();
-                for t in [&maps.quality, &maps.cos2, &maps.sin2, &maps.width] {
-                    assert_eq!(t.dims(), &[1, 1, 224, 224]);
-                }
-                let q = maps
-                    .quality
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1::<f32>()
-                    .unwrap();
-                assert!(q.iter().all(|v| (0.0..=1.0).contains(v)));
+            let maps = m.predict(&x).unwrap();
+            for t in [&maps.quality, &maps.cos2, &maps.sin2, &maps.width] {
+                assert_eq!(t.dims(), &[1, 1, 224, 224], "{name}");
             }
+            let q = maps
+                .quality
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            assert!(q.iter().all(|v| (0.0..=1.0).contains(v)));
         }
     }
 

@@ -77,7 +77,17 @@ pub struct TrainLog {
     pub train_images: usize,
     pub step: usize,
     pub seconds: f64,
+    /// Each run of the command (the first and every `--resume`): its first step and
+    /// options.
+    #[serde(default)]
+    pub segments: Vec<Segment>,
     pub rows: Vec<LogRow>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Segment {
+    pub from_step: usize,
+    pub options: TrainOptions,
 }
 
 pub fn log_path(weights: &Path) -> PathBuf {
@@ -170,6 +180,7 @@ pub fn train(
         train_images: samples.len(),
         step: 0,
         seconds: 0.0,
+        segments: Vec::new(),
         rows: Vec::new(),
     };
     if resume {
@@ -194,6 +205,13 @@ pub fn train(
             log.step = old.step;
             log.seconds = old.seconds;
             log.rows = old.rows;
+            log.segments = old.segments;
+            if log.segments.is_empty() {
+                log.segments.push(Segment {
+                    from_step: 0,
+                    options: old.options,
+                });
+            }
             eprintln!("resuming {} at step {}", out.display(), log.step);
         } else {
             eprintln!(
@@ -202,6 +220,10 @@ pub fn train(
             );
         }
     }
+    log.segments.push(Segment {
+        from_step: log.step,
+        options: opts.clone(),
+    });
     let mut opt = AdamW::new(
         varmap.all_vars(),
         ParamsAdamW {
