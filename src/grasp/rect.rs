@@ -87,14 +87,14 @@ impl GraspRect {
     }
 
     /// The rectangle metric against one ground-truth rectangle.
-    pub fn matches(&self, truth: &GraspRect) -> bool {
-        angle_between_lines(self.angle_rad, truth.angle_rad) < 30f64.to_radians()
-            && self.iou(truth) > 0.25
+    pub fn matches(&self, label: &GraspRect) -> bool {
+        angle_between_lines(self.angle_rad, label.angle_rad) < 30f64.to_radians()
+            && self.iou(label) > 0.25
     }
 
     /// The rectangle metric against a set: correct if it matches any of them.
-    pub fn matches_any(&self, truths: &[GraspRect]) -> bool {
-        truths.iter().any(|t| self.matches(t))
+    pub fn matches_any(&self, labels: &[GraspRect]) -> bool {
+        labels.iter().any(|t| self.matches(t))
     }
 }
 
