@@ -404,13 +404,7 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
             .filter(|i| i.id < ROBOT_ID_BASE)
             .collect();
         let frame = renderer.render(&camera, &instances, &light(&scene))?;
-        let material_of = |id: u32| {
-            world
-                .objects
-                .get((id as usize).wrapping_sub(1))
-                .map(|o| o.def.material)
-                .unwrap_or_default()
-        };
+        let material_of = |id: u32| crate::render::scene::material_of(&world, id);
         let depth_mm = depth_model.apply_to(&frame, &intrinsics, material_of, rng.next_u64());
         let mut pos = Vec::new();
         let mut neg = Vec::new();

@@ -134,13 +134,7 @@ pub fn write(
     .map_err(anyhow::Error::msg)?;
     let frame = renderer.render(&hand, &instances, &light)?;
     let model_d = DepthModel::default();
-    let material_of = |id: u32| {
-        world
-            .objects
-            .get((id as usize).wrapping_sub(1))
-            .map(|o| o.def.material)
-            .unwrap_or_default()
-    };
+    let material_of = |id: u32| crate::render::scene::material_of(&world, id);
     let k = hand.intrinsics;
     let depth_mm = model_d.apply_to(&frame, &k, material_of, seed);
     // The raw depth stream in the left imager's frame, where the band along

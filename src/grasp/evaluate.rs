@@ -1,8 +1,8 @@
 //! The rectangle metric over a validation set: every validation image is scored, once,
-//! without augmentation. The crop is centred on the image's first ground-truth rectangle
+//! without augmentation. The crop is centred on the image's first labelled rectangle
 //! (its target object: the twin's writer lists the target's grasps first, and Cornell has
 //! one object per image); the model's best grasp (top-1) and best five (top-5) are mapped
-//! back to the image and compared with every ground-truth rectangle of the image.
+//! back to the image and compared with every labelled rectangle of the image.
 
 use candle_core::{Device, Tensor};
 use serde::Serialize;
@@ -17,7 +17,7 @@ pub struct EvalReport {
     pub accuracy_top1: f64,
     pub accuracy_top5: f64,
     pub images: usize,
-    /// Images whose ground truth has no rectangle (not scored).
+    /// Images without a labelled grasp (not scored).
     pub skipped: usize,
     pub ms_per_image: f64,
 }

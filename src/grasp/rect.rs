@@ -1,6 +1,6 @@
 //! Grasp rectangles in image pixels and the rectangle metric (Jiang, Moseson and Saxena
 //! 2011, as used on Cornell and Jacquard): a predicted grasp is correct when its angle is
-//! within 30 degrees of a ground-truth rectangle's and their Jaccard index (IoU of the
+//! within 30 degrees of a labelled rectangle's and their Jaccard index (IoU of the
 //! rotated rectangles) exceeds 0.25.
 //!
 //! Conventions: x to the right, y down. `angle_rad` is the direction of the opening (the
@@ -86,7 +86,7 @@ impl GraspRect {
         }
     }
 
-    /// The rectangle metric against one ground-truth rectangle.
+    /// The rectangle metric against one labelled rectangle.
     pub fn matches(&self, label: &GraspRect) -> bool {
         angle_between_lines(self.angle_rad, label.angle_rad) < 30f64.to_radians()
             && self.iou(label) > 0.25

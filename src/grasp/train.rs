@@ -1,6 +1,6 @@
 //! Training GraspFormer: AdamW (the paper's learning rate of 1e-4 by default), the
 //! weighted mean-squared error of the quality, angle (cos 2θ, sin 2θ) and width maps, and
-//! augmentation by rotation, zoom and a jittered crop around a ground-truth grasp.
+//! augmentation by rotation, zoom and a jittered crop around a labelled grasp.
 //!
 //! The training images are those in neither validation split, so one model can be scored
 //! honestly image-wise and object-wise. Checkpoints (weights, config and the run's JSON log)

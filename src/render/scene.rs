@@ -169,6 +169,16 @@ pub fn scene_camera(scene: &Scene, rig: &super::rig::Rig) -> Camera {
     }
 }
 
+/// The material under instance id `id` (objects are ids 1..; the table, the robot and
+/// nothing read as the default material), for the depth model.
+pub fn material_of(world: &SimWorld, id: u32) -> crate::assets::Material {
+    world
+        .objects
+        .get((id as usize).wrapping_sub(1))
+        .map(|o| o.def.material)
+        .unwrap_or_default()
+}
+
 pub fn light(scene: &Scene) -> Light {
     let l = &scene.file.lighting;
     Light {
