@@ -14,8 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::Intrinsics;
 use crate::grasp::crop::CropSpec;
-use crate::grasp::decode::{angle_from_components, gaussian_blur, MapSet};
-use crate::grasp::graspformer::WIDTH_SCALE_PX;
+use crate::grasp::decode::{gaussian_blur, grasp_at, DecodeConfig, MapSet};
 use crate::grasp::rect::GraspRect;
 use crate::math::Pose;
 use crate::rng::Rng;
@@ -32,9 +31,8 @@ pub struct FusionConfig {
     pub colour_step: u32,
     /// The attention map's spread never drops below this (pixels).
     pub min_sigma_px: f64,
-    /// Smoothed quality below this is no grasp.
-    pub min_quality: f32,
-    pub quality_sigma_px: f32,
+    /// Smoothing, threshold and jaw of the grasp read at the chosen pixel.
+    pub decode: DecodeConfig,
 }
 
 impl Default for FusionConfig {
@@ -44,8 +42,7 @@ impl Default for FusionConfig {
             plane_tolerance_m: 0.006,
             colour_step: 90,
             min_sigma_px: 4.0,
-            min_quality: 0.1,
-            quality_sigma_px: 2.0,
+            decode: DecodeConfig::default(),
         }
     }
 }
@@ -268,7 +265,7 @@ pub fn choose(
     cfg: &FusionConfig,
 ) -> Result<Choice, FusionError> {
     let (mh, mw) = (maps.h, maps.w);
-    let q = gaussian_blur(&maps.quality, mh, mw, cfg.quality_sigma_px);
+    let q = gaussian_blur(&maps.quality, mh, mw, cfg.decode.quality_sigma_px);
     let mut best: Option<(f64, usize, f64)> = None;
     let mut best_q = 0f32;
     for y in 0..mh {
@@ -283,7 +280,7 @@ pub fn choose(
             }
             let qi = q[y * mw + x];
             best_q = best_q.max(qi);
-            if qi < cfg.min_quality {
+            if qi < cfg.decode.min_quality {
                 continue;
             }
             let a = attention_at(gaze, u, v, cfg);
@@ -296,16 +293,7 @@ pub fn choose(
     let Some((score, i, attention)) = best else {
         return Err(FusionError::NoGrasp { best: best_q });
     };
-    let c = gaussian_blur(&maps.cos2, mh, mw, 1.0)[i];
-    let s = gaussian_blur(&maps.sin2, mh, mw, 1.0)[i];
-    let width = gaussian_blur(&maps.width, mh, mw, 1.0)[i].max(0.0) * WIDTH_SCALE_PX;
-    let rect = GraspRect::new(
-        (i % mw) as f64,
-        (i / mw) as f64,
-        angle_from_components(c, s),
-        width as f64,
-        width as f64 / 2.0,
-    );
+    let rect = grasp_at(maps, i % mw, i / mw, &cfg.decode);
     Ok(Choice {
         rect: spec.rect_to_source(&rect),
         quality: q[i],
@@ -406,16 +394,20 @@ mod tests {
         (k, depth, rgb)
     }
 
+    fn view<'a>(k: &'a Intrinsics, depth: &'a [f32], rgb: &'a [u8]) -> RgbdView<'a> {
+        RgbdView {
+            width: k.width as usize,
+            height: k.height as usize,
+            rgb,
+            depth_m: depth,
+            intrinsics: k,
+        }
+    }
+
     #[test]
     fn plane_region_and_deprojection() {
         let (k, depth, rgb) = scene();
-        let view = RgbdView {
-            width: k.width as usize,
-            height: k.height as usize,
-            rgb: &rgb,
-            depth_m: &depth,
-            intrinsics: &k,
-        };
+        let view = view(&k, &depth, &rgb);
         let cfg = FusionConfig::default();
         let plane = support_plane(&view, cfg.plane_tolerance_m, 1).unwrap();
         assert!(
@@ -471,13 +463,7 @@ mod tests {
     #[test]
     fn choice_follows_the_gaze_among_equal_grasps() {
         let (k, depth, rgb) = scene();
-        let view = RgbdView {
-            width: k.width as usize,
-            height: k.height as usize,
-            rgb: &rgb,
-            depth_m: &depth,
-            intrinsics: &k,
-        };
+        let view = view(&k, &depth, &rgb);
         let cfg = FusionConfig::default();
         let region = vec![true; view.width * view.height];
         let spec = CropSpec::centred(k.cx.round(), k.cy.round(), 64);

@@ -125,29 +125,52 @@ pub fn angle_from_components(cos2: f32, sin2: f32) -> f64 {
     0.5 * (sin2 as f64).atan2(cos2 as f64)
 }
 
+/// A Gaussian-weighted mean of `map` around `(x, y)` (clamped at the edges): one pixel of
+/// [`gaussian_blur`], for reading a map where a grasp was found.
+pub fn blur_at(map: &[f32], h: usize, w: usize, sigma: f32, x: usize, y: usize) -> f32 {
+    if sigma <= 0.0 {
+        return map[y * w + x];
+    }
+    let r = (3.0 * sigma).ceil() as isize;
+    let (mut acc, mut norm) = (0f32, 0f32);
+    for dy in -r..=r {
+        for dx in -r..=r {
+            let k = (-((dx * dx + dy * dy) as f32) / (2.0 * sigma * sigma)).exp();
+            let xx = (x as isize + dx).clamp(0, w as isize - 1) as usize;
+            let yy = (y as isize + dy).clamp(0, h as isize - 1) as usize;
+            acc += k * map[yy * w + xx];
+            norm += k;
+        }
+    }
+    acc / norm
+}
+
+/// The grasp at pixel `(x, y)` of the maps: angle and width read with `angle_sigma_px` of
+/// smoothing, the jaw a share of the opening.
+pub fn grasp_at(maps: &MapSet, x: usize, y: usize, cfg: &DecodeConfig) -> GraspRect {
+    let (h, w, sigma) = (maps.h, maps.w, cfg.angle_sigma_px);
+    let c = blur_at(&maps.cos2, h, w, sigma, x, y);
+    let s = blur_at(&maps.sin2, h, w, sigma, x, y);
+    let width = (blur_at(&maps.width, h, w, sigma, x, y).max(0.0) * WIDTH_SCALE_PX) as f64;
+    GraspRect::new(
+        x as f64,
+        y as f64,
+        angle_from_components(c, s),
+        width,
+        width * cfg.jaw_ratio,
+    )
+}
+
 /// The best `k` grasps of one image.
 pub fn decode(maps: &MapSet, cfg: &DecodeConfig, k: usize) -> Vec<Detection> {
     let (h, w) = (maps.h, maps.w);
     let q = gaussian_blur(&maps.quality, h, w, cfg.quality_sigma_px);
-    let c = gaussian_blur(&maps.cos2, h, w, cfg.angle_sigma_px);
-    let s = gaussian_blur(&maps.sin2, h, w, cfg.angle_sigma_px);
-    let wd = gaussian_blur(&maps.width, h, w, cfg.angle_sigma_px);
     local_maxima(&q, h, w, cfg.min_distance_px, cfg.min_quality)
         .into_iter()
         .take(k)
-        .map(|(y, x)| {
-            let i = y * w + x;
-            let width = (wd[i].max(0.0) * WIDTH_SCALE_PX) as f64;
-            Detection {
-                rect: GraspRect::new(
-                    x as f64,
-                    y as f64,
-                    angle_from_components(c[i], s[i]),
-                    width,
-                    width * cfg.jaw_ratio,
-                ),
-                quality: q[i],
-            }
+        .map(|(y, x)| Detection {
+            rect: grasp_at(maps, x, y, cfg),
+            quality: q[y * w + x],
         })
         .collect()
 }
@@ -164,6 +187,16 @@ mod tests {
             let (s, c) = (2.0 * a).sin_cos();
             let back = angle_from_components(c as f32, s as f32);
             assert!(angle_between_lines(a, back) < 1e-6, "{deg}");
+        }
+    }
+
+    #[test]
+    fn blur_at_is_one_pixel_of_the_blur() {
+        let (h, w) = (9, 11);
+        let m: Vec<f32> = (0..h * w).map(|i| ((i * 37) % 13) as f32).collect();
+        let full = gaussian_blur(&m, h, w, 1.5);
+        for (x, y) in [(0, 0), (5, 4), (10, 8)] {
+            assert!((blur_at(&m, h, w, 1.5, x, y) - full[y * w + x]).abs() < 1e-4);
         }
     }
 

@@ -93,6 +93,8 @@ pub struct WindowAttention {
     qkv: Linear,
     proj: Linear,
     bias_table: Tensor,
+    /// [`relative_position_index`] of the full window, made once.
+    index: Tensor,
     num_heads: usize,
     table_ws: usize,
     scale: f64,
@@ -114,6 +116,7 @@ impl WindowAttention {
             proj: linear(dim, dim, true, vb.pp("proj"))?,
             bias_table,
             num_heads,
+            index: Tensor::from_vec(relative_position_index(ws, ws), ws.pow(4), vb.device())?,
             table_ws: ws,
             scale: ((dim / num_heads) as f64).powf(-0.5),
         })
@@ -139,8 +142,16 @@ impl WindowAttention {
         let v = qkv.get(2)?.contiguous()?;
         let mut attn = q.matmul(&k.t()?)?; // (bw, heads, n, n)
 
-        let idx = relative_position_index(ws, self.table_ws);
-        let idx = Tensor::from_vec(idx, n * n, x.device())?;
+        // Stages smaller than the window index the same table with a smaller window.
+        let idx = if ws == self.table_ws {
+            self.index.clone()
+        } else {
+            Tensor::from_vec(
+                relative_position_index(ws, self.table_ws),
+                n * n,
+                x.device(),
+            )?
+        };
         let bias = self
             .bias_table
             .index_select(&idx, 0)?
