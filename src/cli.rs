@@ -1,6 +1,7 @@
 //! Command-line flags, turned into a validated plan before anything runs.
 
 use crate::eval::scripted::{self, PickCriteria, ScriptedReport};
+use crate::eval::study::{Shard, StudyContext, StudyOptions};
 use crate::robot::model::RobotModel;
 use crate::robot::motion::MotionConfig;
 use crate::scene::Scene;
@@ -24,12 +25,60 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Runs the main job on the embedded default scenario (for now: the
-    /// scripted picks of the paper's twelve objects) and prints a table.
+    /// Runs the main job on the embedded default scenario: the gaze-guided pick of a few
+    /// of the paper's objects (one trial each, among distractors), a summary table and
+    /// the study files (report.json, report.md, results.jsonl) in --out.
     Demo {
-        /// Also write the report as JSON.
+        #[arg(long, default_value = "runs/demo")]
+        out: PathBuf,
+        /// Objects to pick (comma-separated).
+        #[arg(long, value_delimiter = ',', default_value = "mouse,orange,scissors")]
+        objects: Vec<String>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+    },
+    /// The seen/familiar/unseen study: per object of the scene, trials with it among
+    /// distractors; detection and grasp rates, failure reasons and the latency table.
+    Study {
+        /// Scene file (default: the embedded scenes/paper-table1.toml).
         #[arg(long)]
-        json: Option<PathBuf>,
+        scene: Option<PathBuf>,
+        /// Trials per object.
+        #[arg(long, default_value_t = 15)]
+        trials: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder: results.jsonl (one row per trial, appended as trials finish;
+        /// a rerun resumes), report.json and report.md.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        /// Distractor objects per trial.
+        #[arg(long, default_value_t = 3)]
+        distractors: usize,
+        /// Only these objects (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        objects: Vec<String>,
+        /// Run the trials whose id modulo --shard-count is this (default from
+        /// SLURM_ARRAY_TASK_ID or JOB_COMPLETION_INDEX).
+        #[arg(long)]
+        shard_index: Option<usize>,
+        /// Default from SLURM_ARRAY_TASK_COUNT or GAZEGRASP_SHARD_COUNT.
+        #[arg(long)]
+        shard_count: Option<usize>,
+        /// GraspFormer configs timed for the latency table besides the shipped model.
+        #[arg(long, value_delimiter = ',', default_value = "tiny,small,base")]
+        latency_configs: Vec<String>,
+    },
+    /// Merges study folders (e.g. shards) into one, de-duplicating trials by id.
+    Merge {
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Picks each object of a scene with a grasp computed from its geometry.
     ScriptedPick {
@@ -232,18 +281,77 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
         }
     };
     match cli.command {
-        Command::Demo { json } => {
-            check_output(json.as_deref())?;
-            let scene = Scene::paper_objects().context("loading the embedded scene")?;
-            let model = RobotModel::panda();
-            let report = scripted_picks(
-                &scene,
-                &model,
-                &[],
-                default_threads(),
-                &SimConfig::default(),
-            )?;
-            finish(&report, json.as_deref())
+        Command::Demo {
+            out,
+            objects,
+            seed,
+            model,
+        } => {
+            let scene = Scene::from_str(
+                crate::scene::PAPER_TABLE1,
+                Path::new("scenes/paper-table1.toml"),
+                None,
+            )
+            .context("loading the embedded scene")?;
+            let opts = StudyOptions {
+                trials_per_object: 1,
+                seed,
+                only: objects,
+                latency_configs: Vec::new(),
+                ..StudyOptions::default()
+            };
+            study(scene, opts, &model, &out, Shard::ALL)
+        }
+        Command::Study {
+            scene,
+            trials,
+            seed,
+            out,
+            model,
+            distractors,
+            objects,
+            shard_index,
+            shard_count,
+            latency_configs,
+        } => {
+            let shard = Shard::resolve(shard_index, shard_count, |k| std::env::var(k).ok())?;
+            if trials == 0 {
+                bail!("--trials 0: nothing to run");
+            }
+            let scene = match scene {
+                Some(p) => Scene::load(&p, None)?,
+                None => Scene::from_str(
+                    crate::scene::PAPER_TABLE1,
+                    Path::new("scenes/paper-table1.toml"),
+                    None,
+                )?,
+            };
+            let latency_configs: Vec<String> = latency_configs
+                .into_iter()
+                .filter(|c| !c.is_empty())
+                .collect();
+            for c in &latency_configs {
+                if crate::grasp::GraspFormerConfig::preset(c, crate::grasp::InputKind::Rgbd)
+                    .is_none()
+                {
+                    bail!("--latency-configs: unknown config {c:?} (compact, tiny, small, base)");
+                }
+            }
+            let opts = StudyOptions {
+                trials_per_object: trials,
+                seed,
+                distractors,
+                only: objects,
+                latency_configs,
+                ..StudyOptions::default()
+            };
+            study(scene, opts, &model, &out, shard)
+        }
+        Command::Merge { dirs, out } => {
+            let r = crate::eval::study::merge(&dirs, &out)?;
+            print_study(&r);
+            eprintln!("wrote {}", out.display());
+            Ok(ExitCode::SUCCESS)
         }
         Command::ScriptedPick {
             scene,
@@ -571,6 +679,58 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// Checks everything a study needs, then runs it with a progress line per trial.
+fn study(
+    scene: Scene,
+    opts: StudyOptions,
+    model: &Path,
+    out: &Path,
+    shard: Shard,
+) -> Result<ExitCode> {
+    let specs = crate::eval::study::trials(&scene, &opts)?;
+    // The output folder must take files before hours of trials start.
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("{}: cannot create the output folder", out.display()))?;
+    let probe = out.join(".gazegrasp-write-test");
+    std::fs::write(&probe, b"")
+        .with_context(|| format!("{}: the output folder is not writable", out.display()))?;
+    let _ = std::fs::remove_file(&probe);
+    let n = specs.iter().filter(|t| shard.includes(t.id)).count();
+    eprintln!(
+        "study of {} on {} trial(s) (shard {} of {}); loading the model...",
+        scene.file.name, n, shard.index, shard.count
+    );
+    let start = std::time::Instant::now();
+    let mut ctx = StudyContext::new(scene, opts, model)?;
+    let r = crate::eval::study::run(&mut ctx, shard, out, |rows, total| {
+        let last = rows.last().expect("one row");
+        let det = rows.iter().filter(|r| r.detected).count();
+        let gr = rows.iter().filter(|r| r.grasped).count();
+        eprintln!(
+            "[{:>4}/{total}] {:>5.0} s  trial {:>4} {:<15} {:<8} {:<8}  detected {:.0}%  grasped {:.0}%{}",
+            rows.len(),
+            start.elapsed().as_secs_f64(),
+            last.trial,
+            last.object,
+            if last.detected { "detected" } else { "missed" },
+            if last.grasped { "grasped" } else { "failed" },
+            100.0 * det as f64 / rows.len() as f64,
+            100.0 * gr as f64 / rows.len() as f64,
+            last.failure
+                .as_ref()
+                .map(|f| format!("  ({f})"))
+                .unwrap_or_default()
+        );
+    })?;
+    print_study(&r);
+    eprintln!("wrote {}", out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_study(r: &crate::eval::study::Report) {
+    println!("{}", crate::eval::study::markdown(r));
 }
 
 fn load_scene(path: Option<&Path>, seed: Option<u64>) -> Result<Scene> {

@@ -304,7 +304,7 @@ pub fn choose(
 
 /// A top-down grasp in the robot base: the surface point under the grasp centre, the
 /// closing direction's yaw, the opening, and the support plane's height there.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GraspInBase {
     pub surface_point_base: [f64; 3],
     pub yaw_rad: f64,

@@ -9,6 +9,7 @@ pub mod fusion;
 pub mod grasp;
 pub mod io;
 pub mod math;
+pub mod pipeline;
 pub mod render;
 pub mod rng;
 pub mod robot;

@@ -11,6 +11,8 @@ use std::sync::Arc;
 
 /// The scene that `demo` and the tests use when no file is named.
 pub const PAPER_OBJECTS: &str = include_str!("../scenes/paper-objects.toml");
+/// The study scene of the paper's Table I (embedded, the demo's default).
+pub const PAPER_TABLE1: &str = include_str!("../scenes/paper-table1.toml");
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

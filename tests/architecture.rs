@@ -23,11 +23,10 @@ fn perception_and_control_code_do_not_depend_on_the_simulator_or_evaluation() {
     sources(Path::new("src/robot"), &mut files);
     sources(Path::new("src/eye"), &mut files);
     sources(Path::new("src/grasp"), &mut files);
-    files.push((
-        "src/fusion.rs".into(),
-        std::fs::read_to_string("src/fusion.rs").expect("read"),
-    ));
-    assert!(files.len() >= 19);
+    for f in ["src/fusion.rs", "src/pipeline.rs"] {
+        files.push((f.into(), std::fs::read_to_string(f).expect("read")));
+    }
+    assert!(files.len() >= 21);
     for (path, text) in files {
         for (n, line) in text.lines().enumerate() {
             let code = line.split("//").next().unwrap_or("");

@@ -1,35 +1,14 @@
 //! The command line: outputs and clear errors for bad input, never a panic.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::{fails_with, gazegrasp};
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    common::tmp("cli", name)
+}
+
+use std::path::Path;
 use std::process::Command;
-
-fn gazegrasp(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_gazegrasp"))
-        .args(args)
-        .output()
-        .expect("runs");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("gazegrasp-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
-}
-
-fn fails_with(args: &[&str], needles: &[&str]) {
-    let (code, _, err) = gazegrasp(args);
-    assert_eq!(code, 2, "{args:?}: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    for n in needles {
-        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
-    }
-}
 
 #[test]
 fn scripted_pick_writes_the_report() {

@@ -6,28 +6,18 @@ use gazegrasp::eye::gaze::{
     cornea_center, optical_axis_paper, optical_axis_refracted, optical_axis_through_cornea,
     CorneaModel, EyeCameraCalib, Kappa,
 };
-use gazegrasp::render::eye::{EyeCamera, EyeParams, EyeState};
+use gazegrasp::render::eye::{EyeParams, EyeState};
 use gazegrasp::render::rig::Rig;
 use nalgebra::{Point3, Vector3};
-
-fn calib(c: &EyeCamera) -> EyeCameraCalib {
-    EyeCameraCalib {
-        fx: c.intrinsics.fx,
-        fy: c.intrinsics.fy,
-        cx: c.intrinsics.cx,
-        cy: c.intrinsics.cy,
-        head_from_camera: c.head_from_camera,
-        leds_head: c.leds.clone(),
-    }
-}
 
 #[test]
 fn optical_axis_and_cornea_centre_from_two_cameras() {
     let rig = Rig::default_rig().expect("rig");
     let (mut axis_err, mut cornea_err, mut via_c, mut refr) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for (side, centre, cams) in &rig.eyes {
-        let calibs: Vec<EyeCameraCalib> = cams.iter().map(|(_, c)| calib(c)).collect();
+    let tracker = rig.tracker_calib();
+    for ((side, centre, cams), eye_calib) in rig.eyes.iter().zip(&tracker.eyes) {
+        let calibs: &[EyeCameraCalib] = &eye_calib.cameras;
         for yaw in [-20.0f64, -10.0, 0.0, 10.0, 20.0] {
             for pitch in [-15.0f64, -5.0, 5.0, 15.0] {
                 let (y, p) = (yaw.to_radians(), pitch.to_radians());

@@ -1,42 +1,18 @@
 //! The grasp detector through its public API and the CLI: the synthetic dataset, a short
 //! training run, evaluation, and clear errors for bad models and inputs.
 
-use std::path::PathBuf;
-use std::process::Command;
+mod common;
+use common::{fails_with, gazegrasp};
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    common::tmp("grasp", name)
+}
 
 use candle_core::{Device, Tensor};
 use gazegrasp::eval::grasp_dataset::{generate, DatasetOptions, ObjectSet};
 use gazegrasp::grasp::data::{Dataset, Format, Split};
 use gazegrasp::grasp::graspformer::{config_path, save};
 use gazegrasp::grasp::{GraspFormer, GraspFormerConfig, InputKind, ModelError};
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("gazegrasp-grasp-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn gazegrasp(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_gazegrasp"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn fails_with(args: &[&str], needles: &[&str]) {
-    let (code, _, err) = gazegrasp(args);
-    assert_eq!(code, 2, "{args:?}: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    for n in needles {
-        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
-    }
-}
 
 #[test]
 fn dataset_train_and_eval_end_to_end() {

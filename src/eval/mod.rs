@@ -6,3 +6,6 @@ pub mod bench;
 pub mod grasp_dataset;
 pub mod render_files;
 pub mod scripted;
+pub mod simrig;
+pub mod study;
+pub mod user;

@@ -3,22 +3,15 @@
 //! held. Success is decided by contact and friction alone.
 
 use crate::math::convert::{pose_to_rapier, vec_to_rapier};
-use crate::math::Pose;
 use crate::robot::kinematics::Chain;
 use crate::robot::model::RobotModel;
-use crate::robot::motion::{Grasp, Motion, MotionConfig, PANDA_MAX_WIDTH_M};
+use crate::robot::motion::{top_down, Grasp, Motion, MotionConfig, PANDA_MAX_WIDTH_M};
+pub(crate) use crate::robot::motion::{PAD_HALF_WIDTH_M, PAD_LENGTH_M, TCP_TO_TIP_M};
 use crate::scene::Scene;
 use crate::sim::{shapes::object_compound, SimArm, SimConfig, SimWorld};
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use rapier3d::parry::query::Ray;
 use serde::Serialize;
-
-/// Distance from the TCP down to the fingertips of the Panda hand.
-pub(crate) const TCP_TO_TIP_M: f64 = 0.126 - 0.1034;
-/// Length of the finger pad that can touch the object, measured up from the tip.
-pub(crate) const PAD_LENGTH_M: f64 = 0.045;
-/// Half the width of a finger pad (across the closing direction).
-pub(crate) const PAD_HALF_WIDTH_M: f64 = 0.008;
 
 /// How a pick is scored.
 #[derive(Clone, Debug, Serialize)]
@@ -150,27 +143,17 @@ pub fn top_down_grasp(
     yaw: f64,
     width_m: f64,
 ) -> Result<Grasp, String> {
-    let d = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
     let base_from_world = world.world_from_base.inverse();
-    let candidates = [d, -d].map(|y| {
-        let z = -Vector3::z();
-        let x = y.cross(&z);
-        let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
-            Matrix3::from_columns(&[x, y, z]),
-        ));
-        base_from_world * Pose::from_parts((*centre_world).into(), r)
-    });
     let chain = Chain::panda_arm(&world.model).map_err(|e| e.to_string())?;
     let home_tcp = chain
         .forward(&world.arm_state().0)
         .map_err(|e| e.to_string())?;
-    let [a, b] = candidates;
-    let pick = if a.rotation.angle_to(&home_tcp.rotation) <= b.rotation.angle_to(&home_tcp.rotation)
-    {
-        a
-    } else {
-        b
+    let c = base_from_world * nalgebra::Point3::from(*centre_world);
+    let yaw_base = {
+        let d = base_from_world.rotation * Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+        d.y.atan2(d.x)
     };
+    let pick = top_down(&c.coords, yaw_base, &home_tcp);
     Ok(Grasp {
         base_from_tcp: pick,
         width_m,

@@ -94,7 +94,7 @@ pub fn cornea_center(
 }
 
 /// Midpoint of the shortest segment between two lines.
-fn closest_point(
+pub(crate) fn closest_point(
     (p1, d1): (Point3<f64>, Vector3<f64>),
     (p2, d2): (Point3<f64>, Vector3<f64>),
 ) -> Option<Point3<f64>> {

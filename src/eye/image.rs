@@ -94,32 +94,37 @@ impl Gray {
 
     /// Separable Gaussian blur.
     pub fn blur(&self, sigma: f64) -> Gray {
-        let r = (3.0 * sigma).ceil() as isize;
-        let k: Vec<f32> = (-r..=r)
-            .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+        let r = (3.0 * sigma).ceil().max(0.0) as usize;
+        let k: Vec<f32> = (0..=2 * r)
+            .map(|i| {
+                let d = i as f64 - r as f64;
+                (-(d * d) / (2.0 * sigma * sigma)).exp() as f32
+            })
             .collect();
         let ks: f32 = k.iter().sum();
-        let (w, h) = (self.width as isize, self.height as isize);
-        let mut tmp = vec![0.0; self.data.len()];
+        let k: Vec<f32> = k.iter().map(|v| v / ks).collect();
+        let (w, h) = (self.width, self.height);
+        // Rows: each padded with its edge values, then a straight dot product per pixel.
+        let mut tmp = vec![0.0f32; self.data.len()];
+        let mut padded = vec![0.0f32; w + 2 * r];
         for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for (j, kv) in k.iter().enumerate() {
-                    let xx = (x + j as isize - r).clamp(0, w - 1);
-                    s += kv * self.data[(y * w + xx) as usize];
-                }
-                tmp[(y * w + x) as usize] = s / ks;
+            let row = &self.data[y * w..(y + 1) * w];
+            padded[..r].fill(row[0]);
+            padded[r..r + w].copy_from_slice(row);
+            padded[r + w..].fill(row[w - 1]);
+            for (x, o) in tmp[y * w..(y + 1) * w].iter_mut().enumerate() {
+                *o = k.iter().zip(&padded[x..]).map(|(a, b)| a * b).sum();
             }
         }
-        let mut out = vec![0.0; self.data.len()];
+        // Columns: each output row accumulates whole input rows (edge rows repeated).
+        let mut out = vec![0.0f32; self.data.len()];
         for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for (j, kv) in k.iter().enumerate() {
-                    let yy = (y + j as isize - r).clamp(0, h - 1);
-                    s += kv * tmp[(yy * w + x) as usize];
+            let o = &mut out[y * w..(y + 1) * w];
+            for (j, &kv) in k.iter().enumerate() {
+                let yy = (y + j).saturating_sub(r).min(h - 1);
+                for (a, b) in o.iter_mut().zip(&tmp[yy * w..(yy + 1) * w]) {
+                    *a += kv * b;
                 }
-                out[(y * w + x) as usize] = s / ks;
             }
         }
         Gray {

@@ -5,3 +5,4 @@ pub mod ellipse;
 pub mod gaze;
 pub mod image;
 pub mod pupil;
+pub mod tracker;

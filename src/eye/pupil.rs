@@ -122,9 +122,14 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64) -> Option<(usize, usize, f
             height: h,
             data: vec![0.0; w * h],
         };
+        let whole = (alpha.fract() == 0.0 && alpha.abs() < 16.0).then_some(alpha as i32);
         for i in 0..w * h {
+            if o[i] == 0.0 {
+                continue;
+            }
             let on = o[i].min(kn) / kn;
-            f.data[i] = ((m[i] / kn) * on.powf(alpha)) as f32;
+            let p = whole.map(|a| on.powi(a)).unwrap_or_else(|| on.powf(alpha));
+            f.data[i] = ((m[i] / kn) * p) as f32;
         }
         let f = f.blur(sigma.max(0.5));
         for (t, v) in total.iter_mut().zip(&f.data) {
@@ -147,7 +152,8 @@ fn glints(img: &Gray) -> Vec<GlintObs> {
         .map(|&v| (v as f64 - mean).powi(2))
         .sum::<f64>()
         / n;
-    let thr = (mean + 5.0 * var.sqrt()).max(0.75) as f32;
+    // Saturated glints must pass even when a dark frame or bright skin widens the spread.
+    let thr = (mean + 5.0 * var.sqrt()).clamp(0.75, 0.95) as f32;
     let (w, h) = (img.width, img.height);
     let mut seen = vec![false; w * h];
     let mut out = Vec::new();
@@ -552,8 +558,8 @@ fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64
     if v.is_empty() {
         return 0.0;
     }
-    v.sort_unstable_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q) as usize]
+    let k = ((v.len() - 1) as f64 * q) as usize;
+    *v.select_nth_unstable_by(k, f64::total_cmp).1
 }
 
 #[cfg(test)]

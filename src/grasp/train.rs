@@ -1,6 +1,7 @@
 //! Training GraspFormer: AdamW (the paper's learning rate of 1e-4 by default), the
-//! weighted mean-squared error of the quality, angle (cos 2θ, sin 2θ) and width maps, and
-//! augmentation by rotation, zoom and a jittered crop around a labelled grasp.
+//! mean-squared error of the quality map over every pixel and of the angle (cos 2θ, sin 2θ) and
+//! width maps over the labelled grasp pixels (weighted), and augmentation by rotation, zoom and a
+//! jittered crop around a labelled grasp.
 //!
 //! The training images are those in neither validation split, so one model can be scored
 //! honestly image-wise and object-wise. Checkpoints (weights, config and the run's JSON log)
@@ -256,9 +257,16 @@ pub fn train(
         let maps = model.forward_t(&x, true)?;
         let mse =
             |a: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> { (a - t)?.sqr()?.mean_all() };
-        let lq = mse(&maps.quality, &tq?)?;
-        let la = (mse(&maps.cos2, &tc?)? + mse(&maps.sin2, &tsn?)?)?;
-        let lw = mse(&maps.width, &tw?)?;
+        let tq = tq?;
+        let lq = mse(&maps.quality, &tq)?;
+        // Angle and width only where a grasp is labelled: over every pixel their targets
+        // are mostly zero and the heads learn to predict nothing (a constant angle).
+        let positives = tq.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
+        let masked = |a: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> {
+            (a - t)?.sqr()?.mul(&tq)?.sum_all()? / positives
+        };
+        let la = (masked(&maps.cos2, &tc?)? + masked(&maps.sin2, &tsn?)?)?;
+        let lw = masked(&maps.width, &tw?)?;
         let [wq, wa, ww] = opts.loss_weights;
         let loss = ((&lq * wq)? + (&la * wa)? + (&lw * ww)?)?;
         let warm = ((log.step + 1) as f64 / opts.warmup_steps.max(1) as f64).min(1.0);

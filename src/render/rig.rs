@@ -6,6 +6,8 @@
 use super::eye::EyeCamera;
 use super::Intrinsics;
 use crate::assets::{parse_toml, ConfigError};
+use crate::eye::gaze::{EyeCameraCalib, Kappa};
+use crate::eye::tracker::{EyeCalib, TrackerCalib};
 use crate::math::{pose_xyz_rpy, Pose};
 use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -230,6 +232,35 @@ impl Rig {
             eyes,
             file,
         })
+    }
+}
+
+impl Rig {
+    /// The headset's calibration as the tracker takes it: each eye's cameras with all
+    /// of its LEDs and the nominal rotation centre; kappa zero until the user calibrates.
+    pub fn tracker_calib(&self) -> TrackerCalib {
+        let eyes = self
+            .eyes
+            .iter()
+            .filter(|(_, _, cams)| cams.len() >= 2)
+            .map(|(_, centre, cams)| {
+                let calib = |c: &EyeCamera| EyeCameraCalib {
+                    fx: c.intrinsics.fx,
+                    fy: c.intrinsics.fy,
+                    cx: c.intrinsics.cx,
+                    cy: c.intrinsics.cy,
+                    head_from_camera: c.head_from_camera,
+                    leds_head: c.leds.clone(),
+                };
+                EyeCalib {
+                    cameras: [calib(&cams[0].1), calib(&cams[1].1)],
+                    rotation_center_head: *centre,
+                    kappa_paper: Kappa::default(),
+                    kappa_refraction: Kappa::default(),
+                }
+            })
+            .collect();
+        TrackerCalib::new(eyes)
     }
 }
 

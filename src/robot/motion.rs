@@ -272,3 +272,31 @@ impl<'a, D: ArmDriver> Motion<'a, D> {
 pub fn pre_grasp(grasp: &Grasp, height_m: f64) -> Pose {
     grasp.base_from_tcp * Translation3::new(0.0, 0.0, -height_m)
 }
+
+/// Distance from the TCP down to the fingertips of the Panda hand.
+pub const TCP_TO_TIP_M: f64 = 0.126 - 0.1034;
+/// Length of the finger pad that can touch the object, measured up from the tip.
+pub const PAD_LENGTH_M: f64 = 0.045;
+/// Half the width of a finger pad (across the closing direction).
+pub const PAD_HALF_WIDTH_M: f64 = 0.008;
+
+/// A top-down TCP pose at `centre_base` closing along `yaw` (base frame): hand z down,
+/// y along the closing direction, with the sign of y that keeps the wrist nearer to the
+/// orientation `reference` (e.g. the TCP at the arm's current joints).
+pub fn top_down(centre_base: &nalgebra::Vector3<f64>, yaw: f64, reference: &Pose) -> Pose {
+    use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+    let d = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+    let [a, b] = [d, -d].map(|y| {
+        let z = -Vector3::z();
+        let x = y.cross(&z);
+        let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+            Matrix3::from_columns(&[x, y, z]),
+        ));
+        Pose::from_parts((*centre_base).into(), r)
+    });
+    if a.rotation.angle_to(&reference.rotation) <= b.rotation.angle_to(&reference.rotation) {
+        a
+    } else {
+        b
+    }
+}

@@ -1,0 +1,178 @@
+//! The simulated rig: the pipeline's drivers over the physics world and the renderer.
+//! The arm is [`SimArm`]; the RealSense renders the world from the hand camera through
+//! the D435i depth model; the near-eye cameras render the simulated user's eyes; the head
+//! tracker reports the scene's head pose. What the drivers give is what hardware gives.
+
+use crate::eye::image::Gray;
+use crate::math::Pose;
+use crate::pipeline::{EyeFrame, RgbdFrame, Sensors};
+use crate::render::depth_model::DepthModel;
+use crate::render::near_eye::NearEyeSettings;
+use crate::render::rig::Rig;
+use crate::render::scene::{hand_camera, light, material_of, SceneMeshes};
+use crate::render::{Light, Renderer};
+use crate::robot::driver::{ArmDriver, ArmState, DriverError, GripperCommand};
+use crate::robot::kinematics::Chain;
+use crate::scene::Scene;
+use crate::sim::{SimArm, SimWorld};
+use nalgebra::Point3;
+
+use super::user::SimUser;
+
+pub struct SimRig<'r> {
+    pub arm: SimArm,
+    pub renderer: &'r mut Renderer,
+    pub user: SimUser,
+    pub rig: Rig,
+    pub near_eye: NearEyeSettings,
+    meshes: SceneMeshes,
+    light: Light,
+    depth_model: DepthModel,
+    world_from_head: Pose,
+    seed: u64,
+    frames: u64,
+    /// Instance ids of the last RGB-D frame (for evaluation only).
+    pub last_ids: Vec<u32>,
+}
+
+fn device(what: &str, e: impl std::fmt::Display) -> DriverError {
+    DriverError::Device {
+        device: what.into(),
+        message: e.to_string(),
+    }
+}
+
+impl<'r> SimRig<'r> {
+    pub fn new(
+        scene: &Scene,
+        world: SimWorld,
+        renderer: &'r mut Renderer,
+        rig: Rig,
+        user: SimUser,
+        seed: u64,
+    ) -> Self {
+        SimRig {
+            meshes: SceneMeshes::new(scene, &world),
+            light: light(scene),
+            depth_model: DepthModel::default(),
+            world_from_head: scene.file.user.head.pose(),
+            arm: SimArm::new(world),
+            renderer,
+            user,
+            rig,
+            near_eye: NearEyeSettings::default(),
+            seed,
+            frames: 0,
+            last_ids: Vec::new(),
+        }
+    }
+
+    pub fn world(&self) -> &SimWorld {
+        &self.arm.world
+    }
+
+    /// The hand-eye calibration of the simulated robot: the colour camera in the TCP frame.
+    pub fn tcp_from_camera(world: &SimWorld) -> Result<Pose, String> {
+        let chain = Chain::panda_arm(&world.model).map_err(|e| e.to_string())?;
+        let tcp = chain
+            .forward(&world.arm_state().0)
+            .map_err(|e| e.to_string())?;
+        let cam = world.world_from_base.inverse() * hand_camera(world).world_from_camera;
+        Ok(tcp.inverse() * cam)
+    }
+}
+
+impl Sensors for SimRig<'_> {
+    fn rgbd(&mut self) -> Result<RgbdFrame, DriverError> {
+        let world = &self.arm.world;
+        let camera = hand_camera(world);
+        let instances = self.meshes.instances(world);
+        let frame = self
+            .renderer
+            .render(&camera, &instances, &self.light)
+            .map_err(|e| device("simulated D435i", e))?;
+        let k = camera.intrinsics;
+        let seed = crate::rng::Rng::derive(self.seed, self.frames + 1).next_u64();
+        self.frames += 1;
+        let world = &self.arm.world;
+        let mm = self
+            .depth_model
+            .apply_to(&frame, &k, |id| material_of(world, id), seed);
+        let rgb: Vec<u8> = frame
+            .color
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+        self.last_ids = frame.ids;
+        Ok(RgbdFrame {
+            width: frame.width as usize,
+            height: frame.height as usize,
+            rgb,
+            depth_m: mm.iter().map(|&d| d as f32 / 1000.0).collect(),
+            intrinsics: k,
+        })
+    }
+
+    fn eyes(&mut self) -> Result<EyeFrame, DriverError> {
+        let (t, states) = self.user.frame(&self.world_from_head);
+        let mut images = Vec::new();
+        for (e, (_, _, cams)) in self.rig.eyes.iter().enumerate() {
+            let Some(state) = states.get(e) else {
+                continue;
+            };
+            for (_, cam) in cams {
+                self.frames += 1;
+                let noise = crate::rng::Rng::derive(self.seed, self.frames).next_u64();
+                let settings = NearEyeSettings {
+                    noise_seed: (noise & 0x7fff_ffff) as u32,
+                    ..self.near_eye.clone()
+                };
+                let img = self
+                    .renderer
+                    .render_near_eye(cam, state, &settings)
+                    .map_err(|e| device("simulated near-eye camera", e))?;
+                images.push(
+                    Gray::from_u8(img.width as usize, img.height as usize, &img.to_u8())
+                        .map_err(|e| device("simulated near-eye camera", e))?,
+                );
+            }
+        }
+        Ok(EyeFrame { images, time_s: t })
+    }
+
+    fn base_from_head(&mut self) -> Result<Pose, DriverError> {
+        Ok(self.arm.world.world_from_base.inverse() * self.world_from_head)
+    }
+
+    fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
+        match target_base {
+            Some(p) => {
+                let w = self.arm.world.world_from_base * p;
+                self.user.look(&[(w, f64::INFINITY)]);
+            }
+            None => self.user.look(&[]),
+        }
+        Ok(())
+    }
+}
+
+impl ArmDriver for SimRig<'_> {
+    fn dof(&self) -> usize {
+        self.arm.dof()
+    }
+    fn control_period_s(&self) -> f64 {
+        self.arm.control_period_s()
+    }
+    fn state(&self) -> ArmState {
+        self.arm.state()
+    }
+    fn command_joints(&mut self, q: &[f64], dq: &[f64]) -> Result<(), DriverError> {
+        self.arm.command_joints(q, dq)
+    }
+    fn command_gripper(&mut self, cmd: GripperCommand) -> Result<(), DriverError> {
+        self.arm.command_gripper(cmd)
+    }
+    fn tick(&mut self) -> Result<(), DriverError> {
+        self.arm.tick()
+    }
+}

@@ -1,0 +1,511 @@
+//! From the four near-eye images of one instant to one gaze ray: per eye,
+//! the glints matched to the LEDs that made them (predicted as reflections on
+//! the corneal sphere and refined), the cornea centre from the glint rays, the
+//! optical axis (the paper's refraction-free planes, or ours through the
+//! refracted pupil centre), the visual axis through the user's calibrated
+//! kappa; both eyes combined with their confidences. A fixation filter turns
+//! the stream of rays into dwell-confirmed fixations and rides out blinks.
+//!
+//! It reads images and calibrations only.
+
+use super::gaze::{
+    closest_point, cornea_center, optical_axis_paper, optical_axis_refracted, CorneaModel,
+    EyeCameraCalib, Kappa,
+};
+use super::pupil::{GlintObs, PupilObs};
+use nalgebra::{Point3, Unit, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Which optical-axis model the tracker uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GazeMode {
+    /// The paper's equations 1-3: planes through camera, pupil and glint.
+    Paper,
+    /// The pupil centre refracted through the corneal sphere (Guestrin and Eizenman).
+    Refraction,
+}
+
+/// One eye's calibration: its two cameras (with their LEDs), a nominal rotation
+/// centre (from the headset's fit) and the user's kappa for each mode.
+#[derive(Clone, Debug)]
+pub struct EyeCalib {
+    pub cameras: [EyeCameraCalib; 2],
+    pub rotation_center_head: Point3<f64>,
+    pub kappa_paper: Kappa,
+    pub kappa_refraction: Kappa,
+}
+
+#[derive(Clone, Debug)]
+pub struct TrackerCalib {
+    pub eyes: Vec<EyeCalib>,
+    pub cornea: CorneaModel,
+    /// Nominal distance from the rotation centre to the cornea centre.
+    pub rotation_to_cornea_m: f64,
+    /// One eye's angular error at full confidence (rad): the spread of the
+    /// gaze ray the fusion turns into an attention map.
+    pub sigma_eye_rad: f64,
+}
+
+impl TrackerCalib {
+    pub fn new(eyes: Vec<EyeCalib>) -> Self {
+        TrackerCalib {
+            eyes,
+            cornea: CorneaModel::default(),
+            rotation_to_cornea_m: 0.0053,
+            sigma_eye_rad: 0.6f64.to_radians(),
+        }
+    }
+}
+
+/// One eye's measurement.
+#[derive(Clone, Debug)]
+pub struct EyeGaze {
+    pub cornea_center: Point3<f64>,
+    pub optical_axis: Unit<Vector3<f64>>,
+    pub visual_axis: Unit<Vector3<f64>>,
+    /// The lower of the two pupil fits' confidences.
+    pub confidence: f64,
+    /// Glints matched to LEDs, per camera.
+    pub matched_glints: [Vec<Option<[f64; 2]>>; 2],
+}
+
+/// A gaze ray in the head frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GazeRay {
+    pub origin: Point3<f64>,
+    pub direction: Unit<Vector3<f64>>,
+    /// Angular standard deviation (rad).
+    pub sigma_rad: f64,
+    pub eyes: usize,
+}
+
+/// Where LED `led` shows on a cornea of radius `r` about `c`, seen by `cam`:
+/// the sphere point whose normal halves the directions to the camera and the
+/// LED, projected.
+pub fn predict_glint(
+    cam: &EyeCameraCalib,
+    led: &Point3<f64>,
+    c: &Point3<f64>,
+    r: f64,
+) -> Option<[f64; 2]> {
+    let o = cam.center();
+    let mut n = ((o - c).normalize() + (led - c).normalize()).try_normalize(1e-12)?;
+    // A fixed point: each step shrinks the error by about r / distance.
+    for _ in 0..50 {
+        let s = c + n * r;
+        let next = ((o - s).normalize() + (led - s).normalize()).try_normalize(1e-12)?;
+        let done = (next - n).norm() < 1e-13;
+        n = next;
+        if done {
+            break;
+        }
+    }
+    let s = c + n * r;
+    let p = cam.head_from_camera.inverse() * s;
+    (p.z > 1e-6).then(|| [cam.fx * p.x / p.z + cam.cx, cam.fy * p.y / p.z + cam.cy])
+}
+
+/// Assigns detected glints to the camera's LEDs: each LED takes the nearest
+/// unclaimed glint within `tol_px` of its prediction, closest pairs first.
+pub fn match_glints(
+    cam: &EyeCameraCalib,
+    c: &Point3<f64>,
+    r: f64,
+    glints: &[GlintObs],
+    tol_px: f64,
+) -> Vec<Option<[f64; 2]>> {
+    let mut pairs = Vec::new();
+    for (k, led) in cam.leds_head.iter().enumerate() {
+        if let Some(p) = predict_glint(cam, led, c, r) {
+            for (j, g) in glints.iter().enumerate() {
+                let d = ((g.x - p[0]).powi(2) + (g.y - p[1]).powi(2)).sqrt();
+                if d <= tol_px {
+                    pairs.push((d, k, j));
+                }
+            }
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out = vec![None; cam.leds_head.len()];
+    let mut used = vec![false; glints.len()];
+    for (_, k, j) in pairs {
+        if out[k].is_none() && !used[j] {
+            out[k] = Some([glints[j].x, glints[j].y]);
+            used[j] = true;
+        }
+    }
+    out
+}
+
+/// One eye from its two cameras' pupil and glint observations; `None` when a
+/// camera saw no pupil (blink) or the glints do not fix the cornea.
+pub fn estimate_eye(
+    calib: &EyeCalib,
+    tc: &TrackerCalib,
+    obs: [&PupilObs; 2],
+    mode: GazeMode,
+) -> Option<EyeGaze> {
+    let e0 = obs[0].ellipse.as_ref()?;
+    let e1 = obs[1].ellipse.as_ref()?;
+    let pupils = [[e0.cx, e0.cy], [e1.cx, e1.cy]];
+    let cams = [&calib.cameras[0], &calib.cameras[1]];
+    let r = tc.cornea.radius_m;
+    // A first cornea centre: the pupil rays meet near the apparent pupil,
+    // about 9 mm out from the rotation centre along the axis.
+    let p = closest_point(
+        (cams[0].center(), cams[0].ray(pupils[0])),
+        (cams[1].center(), cams[1].ray(pupils[1])),
+    )?;
+    let axis0 = (p - calib.rotation_center_head).try_normalize(1e-9)?;
+    let mut c = calib.rotation_center_head + axis0 * tc.rotation_to_cornea_m;
+    let mut matched: [Vec<Option<[f64; 2]>>; 2] = [Vec::new(), Vec::new()];
+    for tol in [30.0, 6.0] {
+        for i in 0..2 {
+            matched[i] = match_glints(cams[i], &c, r, &obs[i].glints, tol);
+        }
+        c = cornea_center(cams, [&matched[0], &matched[1]])?;
+    }
+    let optical = match mode {
+        GazeMode::Refraction => optical_axis_refracted(cams, &c, pupils, &tc.cornea)?,
+        GazeMode::Paper => {
+            // Per camera the glint of the LED nearest to it (the paper's single glint).
+            let mut g = [[0.0; 2]; 2];
+            for i in 0..2 {
+                let o = cams[i].center();
+                let best = (0..cams[i].leds_head.len())
+                    .filter(|&k| matched[i][k].is_some())
+                    .min_by(|&a, &b| {
+                        (cams[i].leds_head[a] - o)
+                            .norm()
+                            .total_cmp(&(cams[i].leds_head[b] - o).norm())
+                    })?;
+                g[i] = matched[i][best]?;
+            }
+            optical_axis_paper(cams, pupils, g)?
+        }
+    };
+    let kappa = match mode {
+        GazeMode::Paper => calib.kappa_paper,
+        GazeMode::Refraction => calib.kappa_refraction,
+    };
+    Some(EyeGaze {
+        cornea_center: c,
+        optical_axis: optical,
+        visual_axis: kappa.visual_axis(&optical),
+        confidence: obs[0].confidence.min(obs[1].confidence),
+        matched_glints: matched,
+    })
+}
+
+/// Both eyes into one ray from between the corneas: directions weighted by
+/// confidence, spread shrinking with the number of eyes that agree.
+pub fn binocular(eyes: &[EyeGaze], tc: &TrackerCalib) -> Option<GazeRay> {
+    let w: Vec<f64> = eyes.iter().map(|e| e.confidence.max(1e-3)).collect();
+    let total: f64 = w.iter().sum();
+    if eyes.is_empty() || total <= 0.0 {
+        return None;
+    }
+    let mut o = Vector3::zeros();
+    let mut d = Vector3::zeros();
+    let mut info = 0.0;
+    for (e, &wi) in eyes.iter().zip(&w) {
+        o += e.cornea_center.coords * (wi / total);
+        d += e.visual_axis.into_inner() * wi;
+        info += (wi / tc.sigma_eye_rad).powi(2);
+    }
+    Some(GazeRay {
+        origin: Point3::from(o),
+        direction: Unit::try_new(d, 1e-9)?,
+        sigma_rad: 1.0 / info.sqrt(),
+        eyes: eyes.len(),
+    })
+}
+
+/// The whole instant: observations ordered as the calibration's eyes and
+/// cameras (eye 0 camera 0, eye 0 camera 1, eye 1 camera 0, ...).
+pub fn gaze_ray(obs: &[PupilObs], tc: &TrackerCalib, mode: GazeMode) -> Option<GazeRay> {
+    let eyes: Vec<EyeGaze> = tc
+        .eyes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, e)| {
+            let a = obs.get(2 * i)?;
+            let b = obs.get(2 * i + 1)?;
+            estimate_eye(e, tc, [a, b], mode)
+        })
+        .collect();
+    binocular(&eyes, tc)
+}
+
+/// Dwell-based selection over a stream (dispersion threshold, as in I-DT):
+/// a fixation is confirmed when the rays of the last `dwell_s` stay within
+/// `dispersion_rad` of their mean; gaps (blinks) up to `max_gap_s` are ridden out.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FixationConfig {
+    pub dwell_s: f64,
+    pub dispersion_deg: f64,
+    pub max_gap_s: f64,
+}
+
+impl Default for FixationConfig {
+    fn default() -> Self {
+        FixationConfig {
+            dwell_s: 0.4,
+            dispersion_deg: 1.5,
+            max_gap_s: 0.25,
+        }
+    }
+}
+
+/// A confirmed fixation: the mean ray and its uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fixation {
+    pub ray: GazeRay,
+    pub start_s: f64,
+    pub end_s: f64,
+    pub samples: usize,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct FixationFilter {
+    pub cfg: FixationConfig,
+    window: Vec<(f64, GazeRay)>,
+    last_seen_s: Option<f64>,
+}
+
+impl FixationFilter {
+    pub fn new(cfg: FixationConfig) -> Self {
+        FixationFilter {
+            cfg,
+            window: Vec::new(),
+            last_seen_s: None,
+        }
+    }
+
+    /// Adds the ray at time `t` (`None` for a blink or a lost frame); returns the
+    /// fixation once one is confirmed.
+    pub fn push(&mut self, t: f64, ray: Option<GazeRay>) -> Option<Fixation> {
+        let Some(ray) = ray else {
+            if self.last_seen_s.is_some_and(|s| t - s > self.cfg.max_gap_s) {
+                self.window.clear();
+            }
+            return None;
+        };
+        self.last_seen_s = Some(t);
+        self.window.push((t, ray));
+        let limit = self.cfg.dispersion_deg.to_radians();
+        // Drop the oldest samples until the window is one fixation.
+        loop {
+            let mean = mean_ray(&self.window);
+            let spread = self
+                .window
+                .iter()
+                .map(|(_, r)| angle(&r.direction, &mean.direction))
+                .fold(0.0, f64::max);
+            if spread <= limit || self.window.len() <= 1 {
+                break;
+            }
+            self.window.remove(0);
+        }
+        let start = self.window.first().map(|w| w.0).unwrap_or(t);
+        if t - start + 1e-9 < self.cfg.dwell_s {
+            return None;
+        }
+        let mut ray = mean_ray(&self.window);
+        let n = self.window.len() as f64;
+        let spread2 = self
+            .window
+            .iter()
+            .map(|(_, r)| angle(&r.direction, &ray.direction).powi(2))
+            .sum::<f64>()
+            / n;
+        let meas = self.window.iter().map(|(_, r)| r.sigma_rad).sum::<f64>() / n;
+        ray.sigma_rad = (meas * meas / n + spread2).sqrt().max(meas * 0.5);
+        let f = Fixation {
+            ray,
+            start_s: start,
+            end_s: t,
+            samples: self.window.len(),
+        };
+        self.window.clear();
+        Some(f)
+    }
+}
+
+fn angle(a: &Unit<Vector3<f64>>, b: &Unit<Vector3<f64>>) -> f64 {
+    a.dot(b).clamp(-1.0, 1.0).acos()
+}
+
+fn mean_ray(w: &[(f64, GazeRay)]) -> GazeRay {
+    let n = w.len().max(1) as f64;
+    let o = w.iter().map(|(_, r)| r.origin.coords).sum::<Vector3<f64>>() / n;
+    let d = w
+        .iter()
+        .map(|(_, r)| r.direction.into_inner())
+        .sum::<Vector3<f64>>();
+    GazeRay {
+        origin: Point3::from(o),
+        direction: Unit::try_new(d, 1e-12).unwrap_or(w[0].1.direction),
+        sigma_rad: w.iter().map(|(_, r)| r.sigma_rad).sum::<f64>() / n,
+        eyes: w.iter().map(|(_, r)| r.eyes).min().unwrap_or(0),
+    }
+}
+
+/// Where a gaze ray (world frame) first meets a point cloud (world frame): the
+/// nearest cluster of points within the ray's cone. Returns the point and its
+/// distance along the ray.
+pub fn intersect_cloud(
+    origin: &Point3<f64>,
+    dir: &Unit<Vector3<f64>>,
+    cone_rad: f64,
+    cloud: &[Point3<f64>],
+) -> Option<(Point3<f64>, f64)> {
+    let tan = cone_rad.tan();
+    let mut ts: Vec<f64> = cloud
+        .iter()
+        .filter_map(|p| {
+            let v = p - origin;
+            let t = v.dot(dir);
+            if t <= 0.05 {
+                return None;
+            }
+            let perp = (v - dir.into_inner() * t).norm();
+            (perp <= t * tan + 0.002).then_some(t)
+        })
+        .collect();
+    if ts.len() < 3 {
+        return None;
+    }
+    ts.sort_by(f64::total_cmp);
+    // The first surface: the median of the points within 1.5 cm of the nearest few.
+    let front = ts[ts.len().min(3) - 1];
+    let near: Vec<f64> = ts.iter().copied().filter(|&t| t <= front + 0.015).collect();
+    let t = near[near.len() / 2];
+    Some((origin + dir.into_inner() * t, t))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::Pose;
+
+    fn cam() -> EyeCameraCalib {
+        EyeCameraCalib {
+            fx: 500.0,
+            fy: 500.0,
+            cx: 200.0,
+            cy: 200.0,
+            head_from_camera: Pose::identity(),
+            leds_head: vec![Point3::new(-0.01, 0.0, 0.0), Point3::new(0.01, 0.0, 0.0)],
+        }
+    }
+
+    #[test]
+    fn glint_prediction_obeys_the_law_of_reflection() {
+        let c = cam();
+        let centre = Point3::new(0.002, -0.001, 0.04);
+        for led in &c.leds_head {
+            let g = predict_glint(&c, led, &centre, 0.0078).unwrap();
+            // Back on the sphere along the pixel's ray, the normal bisects the
+            // directions to camera and LED.
+            let d = c.ray(g);
+            let oc = -centre.coords;
+            let b = oc.dot(&d);
+            let t = -b - (b * b - (oc.norm_squared() - 0.0078f64.powi(2))).sqrt();
+            let s = Point3::from(d * t);
+            let n = (s - centre).normalize();
+            let to_cam = (-s.coords).normalize();
+            let to_led = (led - s).normalize();
+            assert!((n.dot(&to_cam) - n.dot(&to_led)).abs() < 1e-7);
+            assert!(n.cross(&(to_cam + to_led)).norm() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn glints_match_their_leds_despite_a_stray_reflection() {
+        let c = cam();
+        let centre = Point3::new(0.0, 0.0, 0.04);
+        let p: Vec<[f64; 2]> = c
+            .leds_head
+            .iter()
+            .map(|l| predict_glint(&c, l, &centre, 0.0078).unwrap())
+            .collect();
+        let obs = |x: f64, y: f64| GlintObs { x, y, area_px: 4 };
+        let glints = vec![
+            obs(p[1][0] + 1.0, p[1][1]),
+            obs(p[0][0] + 12.0, p[0][1] + 3.0),
+            obs(p[0][0] - 0.5, p[0][1] + 0.5),
+        ];
+        let m = match_glints(&c, &centre, 0.0078, &glints, 6.0);
+        assert_eq!(m[0], Some([p[0][0] - 0.5, p[0][1] + 0.5]));
+        assert_eq!(m[1], Some([p[1][0] + 1.0, p[1][1]]));
+        let none = match_glints(&c, &centre, 0.0078, &glints[1..2], 6.0);
+        assert_eq!(none, vec![None, None]);
+    }
+
+    fn ray(yaw_deg: f64) -> GazeRay {
+        let a = yaw_deg.to_radians();
+        GazeRay {
+            origin: Point3::origin(),
+            direction: Unit::new_normalize(Vector3::new(a.cos(), a.sin(), 0.0)),
+            sigma_rad: 0.01,
+            eyes: 2,
+        }
+    }
+
+    #[test]
+    fn fixations_need_the_dwell_and_survive_a_short_blink() {
+        let mut f = FixationFilter::new(FixationConfig::default());
+        // A glance at 10 deg, a saccade to 0 deg.
+        for i in 0..5 {
+            assert!(f.push(i as f64 / 30.0, Some(ray(10.0))).is_none());
+        }
+        let mut got = None;
+        for i in 5..40 {
+            let t = i as f64 / 30.0;
+            let r = if (12..16).contains(&i) {
+                None
+            } else {
+                Some(ray(0.2 * ((i % 3) as f64 - 1.0)))
+            };
+            if let Some(x) = f.push(t, r) {
+                got = Some((i, x));
+                break;
+            }
+        }
+        let (i, fix) = got.expect("a fixation");
+        assert!(fix.start_s >= 5.0 / 30.0 - 1e-9, "{fix:?}");
+        assert!(i as f64 / 30.0 - fix.start_s >= 0.4 - 1e-9);
+        assert!(fix.ray.direction.y.abs() < 0.01);
+        // A long gap restarts the dwell.
+        let mut f = FixationFilter::new(FixationConfig::default());
+        for i in 0..10 {
+            f.push(i as f64 / 30.0, Some(ray(0.0)));
+        }
+        assert!(f.push(0.8, None).is_none());
+        assert!(f.push(0.9, Some(ray(0.0))).is_none());
+    }
+
+    #[test]
+    fn the_ray_meets_the_first_surface_of_a_cloud() {
+        let mut cloud = Vec::new();
+        for i in -20..=20 {
+            for j in -20..=20 {
+                // A table at z = 0 and a box top at z = 0.05 over x in [0.9, 1.1].
+                let (x, y) = (1.0 + i as f64 * 0.01, j as f64 * 0.01);
+                cloud.push(Point3::new(x, y, 0.0));
+                if (x - 1.0).abs() <= 0.1 && y.abs() <= 0.1 {
+                    cloud.push(Point3::new(x, y, 0.05));
+                }
+            }
+        }
+        let o = Point3::new(0.0, 0.0, 0.5);
+        let d = Unit::new_normalize(Point3::new(1.0, 0.0, 0.05) - o);
+        let (p, _) = intersect_cloud(&o, &d, 0.01, &cloud).unwrap();
+        assert!((p.z - 0.05).abs() < 0.01 && (p.x - 1.0).abs() < 0.03, "{p}");
+        let away = Unit::new_normalize(Vector3::new(-1.0, 0.0, 0.0));
+        assert!(intersect_cloud(&o, &away, 0.01, &cloud).is_none());
+    }
+}

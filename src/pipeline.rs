@@ -1,0 +1,519 @@
+//! The gaze-guided grasp, one code path for the simulated and the hardware rig:
+//! near-eye images -> pupil and glints -> gaze ray (head) -> base frame through the
+//! reported head pose -> gaze point on the D435i's point cloud -> a close view above it
+//! -> GraspFormer maps -> fusion with the attention map on the gazed surface -> the
+//! grasp in the base -> IK, approach, descend, close, lift.
+//!
+//! It sees only what the drivers give: images, depth, intrinsics, joint states, the head
+//! pose, and the calibrations (hand-eye, headset, the user's kappa). Which object the
+//! user meant is not known here; evaluation code judges that.
+
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use nalgebra::{Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::Intrinsics;
+use crate::eye::gaze::Kappa;
+use crate::eye::image::Gray;
+use crate::eye::pupil::{detect, PupilConfig, PupilObs};
+use crate::eye::tracker::{
+    estimate_eye, gaze_ray, intersect_cloud, FixationConfig, FixationFilter, GazeMode, GazeRay,
+    TrackerCalib,
+};
+use crate::fusion::{
+    choose, grasp_in_base, support_plane, surface_region, Choice, FusionConfig, FusionError,
+    GazeInImage, GraspInBase, RgbdView,
+};
+use crate::grasp::crop::{input, CropSpec};
+use crate::grasp::data::Sample;
+use crate::grasp::evaluate::map_set;
+use crate::grasp::{GraspFormer, ModelError};
+use crate::math::Pose;
+use crate::robot::driver::{ArmDriver, DriverError};
+use crate::robot::kinematics::Chain;
+use crate::robot::motion::{
+    top_down, Grasp, Motion, MotionConfig, MotionError, PAD_LENGTH_M, PANDA_MAX_WIDTH_M,
+    TCP_TO_TIP_M,
+};
+
+/// One aligned RGB-D frame as the camera driver gives it.
+#[derive(Clone, Debug)]
+pub struct RgbdFrame {
+    pub width: usize,
+    pub height: usize,
+    /// RGB8, row-major.
+    pub rgb: Vec<u8>,
+    /// Metres along the optical axis; 0 where there is no depth.
+    pub depth_m: Vec<f32>,
+    pub intrinsics: Intrinsics,
+}
+
+/// The near-eye images of one instant, ordered as the tracker calibration's eyes and
+/// cameras (eye 0 camera 0, eye 0 camera 1, eye 1 camera 0, eye 1 camera 1).
+#[derive(Clone, Debug)]
+pub struct EyeFrame {
+    pub images: Vec<Gray>,
+    pub time_s: f64,
+}
+
+/// The sensors of a rig, simulated or real.
+pub trait Sensors {
+    /// The hand camera's colour with depth aligned to it.
+    fn rgbd(&mut self) -> Result<RgbdFrame, DriverError>;
+    /// The next frame of the near-eye cameras.
+    fn eyes(&mut self) -> Result<EyeFrame, DriverError>;
+    /// The head frame in the robot base, as the head tracker reports it.
+    fn base_from_head(&mut self) -> Result<Pose, DriverError>;
+    /// Shows the user a calibration target at a point of the base frame (`None` ends
+    /// the calibration).
+    fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError>;
+}
+
+/// The calibrations the pipeline needs.
+#[derive(Clone, Debug)]
+pub struct Calibration {
+    pub tracker: TrackerCalib,
+    /// Hand-eye: the colour camera's optical frame in the TCP frame.
+    pub tcp_from_camera: Pose,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    /// Where the hand camera looks over the table from (camera centre, base frame),
+    /// straight down.
+    pub overview_camera_m: [f64; 3],
+    /// Height of the camera above the gaze point for the grasp view (the grasp
+    /// dataset's eye-in-hand views are 0.32-0.50 m).
+    pub close_height_m: f64,
+    pub mode: GazeMode,
+    pub fixation: FixationConfig,
+    /// How long to wait for a confirmed fixation (seconds of eye frames).
+    pub fixation_timeout_s: f64,
+    /// Cloud points kept for the gaze intersection (every n-th pixel each way).
+    pub cloud_stride: usize,
+    pub pupil: PupilConfig,
+    pub fusion: FusionConfig,
+    pub crop_px: usize,
+    pub motion: MotionConfig,
+    pub lift_m: f64,
+    /// Calibration targets on the table (base frame).
+    pub calibration_targets: Vec<[f64; 3]>,
+    /// Eye frames per calibration target, and how many of the first to skip (the
+    /// saccade to it).
+    pub calibration_frames: usize,
+    pub calibration_skip: usize,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        // The table's centre and four corners of the workspace.
+        let targets = vec![
+            [0.5, 0.0, 0.0],
+            [0.4, -0.2, 0.0],
+            [0.4, 0.2, 0.0],
+            [0.6, -0.2, 0.0],
+            [0.6, 0.2, 0.0],
+        ];
+        PipelineConfig {
+            overview_camera_m: [0.5, 0.0, 0.75],
+            close_height_m: 0.40,
+            mode: GazeMode::Refraction,
+            fixation: FixationConfig::default(),
+            fixation_timeout_s: 4.0,
+            cloud_stride: 4,
+            pupil: PupilConfig::default(),
+            fusion: FusionConfig::default(),
+            crop_px: 224,
+            motion: MotionConfig::default(),
+            lift_m: 0.10,
+            calibration_targets: targets,
+            calibration_frames: 5,
+            calibration_skip: 2,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PipelineError {
+    #[error("driver: {0}")]
+    Driver(#[from] DriverError),
+    #[error("no fixation confirmed within {seconds:.1} s of eye frames ({frames} frames, {with_gaze} with a gaze ray)")]
+    NoFixation {
+        seconds: f64,
+        frames: usize,
+        with_gaze: usize,
+    },
+    #[error("the gaze ray meets no surface the depth camera sees")]
+    GazeOffScene,
+    #[error("the gaze point is outside the grasp view")]
+    GazeOffView,
+    #[error("fusion: {0}")]
+    Fusion(#[from] FusionError),
+    #[error("grasp model: {0}")]
+    Model(#[from] ModelError),
+    #[error("motion: {0}")]
+    Motion(#[from] MotionError),
+    #[error("the grasp is {width_m:.3} m wide, more than the gripper opens ({max_m} m)")]
+    TooWide { width_m: f64, max_m: f64 },
+    #[error("calibration: {0}")]
+    Calibration(String),
+}
+
+impl PipelineError {
+    /// A short, stable name for reports.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            PipelineError::Driver(_) => "driver error",
+            PipelineError::NoFixation { .. } => "no fixation",
+            PipelineError::GazeOffScene | PipelineError::GazeOffView => "gaze off the scene",
+            PipelineError::Fusion(FusionError::NoGrasp { .. }) => "no grasp above threshold",
+            PipelineError::Fusion(_) => "no gazed surface",
+            PipelineError::Model(_) => "grasp model error",
+            PipelineError::Motion(MotionError::Kinematics(_)) => "IK unreachable",
+            PipelineError::Motion(MotionError::EmptyGrasp { .. }) => "missed: gripper closed empty",
+            PipelineError::Motion(_) | PipelineError::TooWide { .. } => "motion error",
+            PipelineError::Calibration(_) => "calibration failed",
+        }
+    }
+}
+
+/// Milliseconds spent in each stage of one decision (the paper's Table III).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Latency {
+    /// Waiting for the drivers: one eye frame (four images) and the RGB-D frame.
+    pub image_acquisition: f64,
+    /// Crop and normalisation of the network's input.
+    pub preprocessing: f64,
+    /// Four near-eye images to one gaze ray, plus the gaze point on the cloud.
+    pub gaze_estimation: f64,
+    /// GraspFormer's forward pass, decoding and fusion.
+    pub grasp_detection: f64,
+    pub total: f64,
+}
+
+/// What the pipeline saw and decided in one pick.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct PickLog {
+    pub eye_frames: usize,
+    pub fixation_s: Option<f64>,
+    /// Gaze ray in the base frame.
+    pub gaze_origin_base: Option<[f64; 3]>,
+    pub gaze_direction_base: Option<[f64; 3]>,
+    pub gaze_sigma_deg: Option<f64>,
+    pub gaze_point_base: Option<[f64; 3]>,
+    /// The gaze in the grasp view.
+    pub gaze_px: Option<[f64; 3]>,
+    /// Chosen grasp rectangle in the grasp view (x, y, angle rad, width px, jaw px).
+    pub rect: Option<[f64; 5]>,
+    pub quality: Option<f32>,
+    pub grasp: Option<GraspInBase>,
+    pub latency: Latency,
+}
+
+/// The pipeline: its config, calibration and model.
+pub struct Pipeline<'m> {
+    pub cfg: PipelineConfig,
+    pub calib: Calibration,
+    pub model: &'m GraspFormer,
+    pub chain: Chain,
+    pub device: Device,
+}
+
+fn arr(p: &Point3<f64>) -> [f64; 3] {
+    [p.x, p.y, p.z]
+}
+
+/// A camera at `centre` looking straight down (optical z along base -z), its image x
+/// the horizontal part of `current`'s, so the wrist turns as little as it can.
+fn down_camera(centre: &Point3<f64>, current: &Pose) -> Pose {
+    let x0 = current.rotation * Vector3::x();
+    let x = Vector3::new(x0.x, x0.y, 0.0)
+        .try_normalize(1e-6)
+        .unwrap_or(-Vector3::y());
+    let z = -Vector3::z();
+    let y = z.cross(&x);
+    let r = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+        nalgebra::Matrix3::from_columns(&[x, y, z]),
+    ));
+    Pose::from_parts(Translation3::from(centre.coords), r)
+}
+
+impl<'m> Pipeline<'m> {
+    /// The hand camera's pose from the measured joints and the hand-eye calibration.
+    fn base_from_camera<R: ArmDriver>(&self, rig: &R) -> Result<Pose, PipelineError> {
+        let q = rig.state().q;
+        let tcp = self
+            .chain
+            .forward(&q)
+            .map_err(|e| PipelineError::Motion(e.into()))?;
+        Ok(tcp * self.calib.tcp_from_camera)
+    }
+
+    /// Moves the hand so the camera sits at `camera` (base frame).
+    fn move_camera<R: ArmDriver>(&self, rig: &mut R, camera: &Pose) -> Result<(), PipelineError> {
+        let tcp = camera * self.calib.tcp_from_camera.inverse();
+        let mut m = Motion::new(rig, &self.chain, self.cfg.motion.clone());
+        m.move_to(&tcp)?;
+        m.hold(0.2)?;
+        Ok(())
+    }
+
+    /// Detects pupils in one eye frame.
+    fn observe(&self, frame: &EyeFrame) -> Vec<PupilObs> {
+        frame
+            .images
+            .iter()
+            .map(|g| detect(g, &self.cfg.pupil))
+            .collect()
+    }
+
+    /// The user's calibration: fixating each target, per eye and mode, the optical axes
+    /// and cornea centres give kappa.
+    pub fn calibrate<R: Sensors>(&mut self, rig: &mut R) -> Result<(), PipelineError> {
+        let base_from_head = rig.base_from_head()?;
+        let head_from_base = base_from_head.inverse();
+        let n_eyes = self.calib.tracker.eyes.len();
+        // samples[eye][mode]
+        let mut samples = vec![[Vec::new(), Vec::new()]; n_eyes];
+        for t in &self.cfg.calibration_targets {
+            let target = Point3::from(*t);
+            rig.show_target(Some(target))?;
+            let target_head = head_from_base * target;
+            for f in 0..self.cfg.calibration_frames {
+                let frame = rig.eyes()?;
+                if f < self.cfg.calibration_skip {
+                    continue;
+                }
+                let obs = self.observe(&frame);
+                for (i, e) in self.calib.tracker.eyes.iter().enumerate() {
+                    let (Some(a), Some(b)) = (obs.get(2 * i), obs.get(2 * i + 1)) else {
+                        continue;
+                    };
+                    for (m, mode) in [GazeMode::Paper, GazeMode::Refraction].iter().enumerate() {
+                        if let Some(g) = estimate_eye(e, &self.calib.tracker, [a, b], *mode) {
+                            samples[i][m].push((
+                                g.optical_axis.into_inner(),
+                                g.cornea_center,
+                                target_head,
+                            ));
+                        }
+                    }
+                }
+            }
+        }
+        rig.show_target(None)?;
+        for (i, s) in samples.iter().enumerate() {
+            let k = |m: usize| -> Result<Kappa, PipelineError> {
+                if s[m].len() < 3 {
+                    return Err(PipelineError::Calibration(format!(
+                        "eye {i}: only {} usable fixation frames",
+                        s[m].len()
+                    )));
+                }
+                Kappa::calibrate(&s[m])
+                    .ok_or_else(|| PipelineError::Calibration(format!("eye {i}: no kappa")))
+            };
+            let (kp, kr) = (k(0)?, k(1)?);
+            self.calib.tracker.eyes[i].kappa_paper = kp;
+            self.calib.tracker.eyes[i].kappa_refraction = kr;
+        }
+        Ok(())
+    }
+
+    /// The point cloud of one frame in the base frame.
+    fn cloud(&self, f: &RgbdFrame, base_from_camera: &Pose) -> Vec<Point3<f64>> {
+        let s = self.cfg.cloud_stride.max(1);
+        let mut out = Vec::new();
+        for v in (0..f.height).step_by(s) {
+            for u in (0..f.width).step_by(s) {
+                let d = f.depth_m[v * f.width + u];
+                if d > 0.0 && d.is_finite() {
+                    let p = f
+                        .intrinsics
+                        .deproject(u as f64 + 0.5, v as f64 + 0.5, d as f64);
+                    out.push(base_from_camera * p);
+                }
+            }
+        }
+        out
+    }
+
+    /// Waits for a dwell-confirmed fixation and returns its ray in the base frame.
+    fn fixate<R: Sensors>(
+        &self,
+        rig: &mut R,
+        log: &mut PickLog,
+    ) -> Result<(GazeRay, f64, f64), PipelineError> {
+        let base_from_head = rig.base_from_head()?;
+        let mut filter = FixationFilter::new(self.cfg.fixation.clone());
+        let (mut frames, mut with_gaze) = (0usize, 0usize);
+        let (mut acq, mut est) = (0.0, 0.0);
+        let mut t0 = None;
+        loop {
+            let a = Instant::now();
+            let frame = rig.eyes()?;
+            acq += a.elapsed().as_secs_f64();
+            let start = *t0.get_or_insert(frame.time_s);
+            frames += 1;
+            let b = Instant::now();
+            let obs = self.observe(&frame);
+            let ray = gaze_ray(&obs, &self.calib.tracker, self.cfg.mode);
+            est += b.elapsed().as_secs_f64();
+            with_gaze += ray.is_some() as usize;
+            if let Some(f) = filter.push(frame.time_s, ray) {
+                log.eye_frames = frames;
+                log.fixation_s = Some(f.end_s - start);
+                let r = f.ray;
+                let ray = GazeRay {
+                    origin: base_from_head * r.origin,
+                    direction: Unit::new_normalize(
+                        base_from_head.rotation * r.direction.into_inner(),
+                    ),
+                    ..r
+                };
+                let n = frames as f64;
+                return Ok((ray, acq / n * 1e3, est / n * 1e3));
+            }
+            if frame.time_s - start > self.cfg.fixation_timeout_s {
+                log.eye_frames = frames;
+                return Err(PipelineError::NoFixation {
+                    seconds: frame.time_s - start,
+                    frames,
+                    with_gaze,
+                });
+            }
+        }
+    }
+
+    /// One gaze-guided pick: overview, fixation, gaze point, grasp view, grasp, lift.
+    /// The log is filled as far as the pick got.
+    pub fn pick<R: ArmDriver + Sensors>(
+        &self,
+        rig: &mut R,
+        log: &mut PickLog,
+    ) -> Result<(), PipelineError> {
+        // The table from above.
+        let now = self.base_from_camera(rig)?;
+        let overview = down_camera(&Point3::from(self.cfg.overview_camera_m), &now);
+        self.move_camera(rig, &overview)?;
+        let frame = rig.rgbd()?;
+        let base_from_camera = self.base_from_camera(rig)?;
+        let cloud = self.cloud(&frame, &base_from_camera);
+
+        // The user's choice.
+        let (ray, eye_acq_ms, eye_ms) = self.fixate(rig, log)?;
+        log.gaze_origin_base = Some(arr(&ray.origin));
+        log.gaze_direction_base = Some(ray.direction.into_inner().into());
+        log.gaze_sigma_deg = Some(ray.sigma_rad.to_degrees());
+        let g = Instant::now();
+        let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
+        let (point, dist) = intersect_cloud(&ray.origin, &ray.direction, cone, &cloud)
+            .ok_or(PipelineError::GazeOffScene)?;
+        let intersect_ms = g.elapsed().as_secs_f64() * 1e3;
+        log.gaze_point_base = Some(arr(&point));
+
+        // Look at it from above.
+        let close = down_camera(
+            &(point + Vector3::new(0.0, 0.0, self.cfg.close_height_m)),
+            &base_from_camera,
+        );
+        self.move_camera(rig, &close)?;
+        let a = Instant::now();
+        let frame = rig.rgbd()?;
+        let rgbd_ms = a.elapsed().as_secs_f64() * 1e3;
+        let base_from_camera = self.base_from_camera(rig)?;
+        let k = frame.intrinsics;
+        let pc = base_from_camera.inverse() * point;
+        let (u, v) = k.project(&pc).ok_or(PipelineError::GazeOffView)?;
+        if u < 0.0 || v < 0.0 || u >= frame.width as f64 || v >= frame.height as f64 {
+            return Err(PipelineError::GazeOffView);
+        }
+        let sigma_px = k.fx * dist * ray.sigma_rad / pc.z.max(0.05);
+        let gaze = GazeInImage { u, v, sigma_px };
+        log.gaze_px = Some([u, v, sigma_px]);
+
+        // The network's input: a crop around the gaze, inside the image.
+        let p = Instant::now();
+        let half = self.cfg.crop_px as f64 / 2.0;
+        let cx = u.round().clamp(half, frame.width as f64 - half);
+        let cy = v.round().clamp(half, frame.height as f64 - half);
+        let spec = CropSpec::centred(cx, cy, self.cfg.crop_px);
+        let sample = Sample {
+            name: String::new(),
+            width: frame.width,
+            height: frame.height,
+            rgb: frame.rgb.clone(),
+            depth_m: frame.depth_m.clone(),
+            pos: Vec::new(),
+            neg: Vec::new(),
+        };
+        let kind = self.model.config.input;
+        let x = Tensor::from_vec(
+            input(&sample, &spec, kind),
+            (1, kind.channels(), spec.size, spec.size),
+            &self.device,
+        )
+        .map_err(ModelError::from)?;
+        let preprocessing = p.elapsed().as_secs_f64() * 1e3;
+
+        let d = Instant::now();
+        let maps = self.model.predict(&x)?;
+        let set = map_set(&maps, 0).map_err(ModelError::from)?;
+        let view = RgbdView {
+            width: frame.width,
+            height: frame.height,
+            rgb: &frame.rgb,
+            depth_m: &frame.depth_m,
+            intrinsics: &k,
+        };
+        let fc = &self.cfg.fusion;
+        let plane = support_plane(&view, fc.plane_tolerance_m, 7).ok_or(FusionError::NoPlane)?;
+        let region = surface_region(&view, &plane, &gaze, (3.0 * sigma_px).max(12.0), fc)?;
+        let Choice { rect, quality, .. } = choose(&set, &spec, &region, &view, &gaze, fc)?;
+        let grasp = grasp_in_base(&rect, &view, &plane, &base_from_camera)?;
+        let detection = d.elapsed().as_secs_f64() * 1e3;
+        log.rect = Some([rect.x, rect.y, rect.angle_rad, rect.width_px, rect.jaw_px]);
+        log.quality = Some(quality);
+        log.grasp = Some(grasp);
+        let gaze_estimation = eye_ms + intersect_ms;
+        let image_acquisition = eye_acq_ms + rgbd_ms;
+        log.latency = Latency {
+            image_acquisition,
+            preprocessing,
+            gaze_estimation,
+            grasp_detection: detection,
+            total: image_acquisition + preprocessing + gaze_estimation + detection,
+        };
+
+        // Execute: fingertips a pad's length below the top, above the table.
+        if grasp.width_m > PANDA_MAX_WIDTH_M {
+            return Err(PipelineError::TooWide {
+                width_m: grasp.width_m,
+                max_m: PANDA_MAX_WIDTH_M,
+            });
+        }
+        let [x, y, top] = grasp.surface_point_base;
+        let tip_z = (grasp.table_z_base + 0.0025).max(top - PAD_LENGTH_M);
+        let reference = self
+            .chain
+            .forward(&rig.state().q)
+            .map_err(|e| PipelineError::Motion(e.into()))?;
+        let tcp = top_down(
+            &Vector3::new(x, y, tip_z + TCP_TO_TIP_M),
+            grasp.yaw_rad,
+            &reference,
+        );
+        let g = Grasp {
+            base_from_tcp: tcp,
+            width_m: grasp.width_m,
+        };
+        let mut m = Motion::new(rig, &self.chain, self.cfg.motion.clone());
+        m.pick(&g)?;
+        m.lift(self.cfg.lift_m)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,225 @@
+//! The gaze-guided study end to end through the command line: the reduced regression
+//! study of `headless/regression.toml` meets its bounds; two shards merged equal the
+//! unsharded trials; a rerun resumes (also after a torn row); bad input fails before
+//! any trial runs.
+
+mod common;
+use common::gazegrasp;
+use std::path::{Path, PathBuf};
+
+fn tmp(name: &str) -> PathBuf {
+    common::tmp("study", name)
+}
+
+use gazegrasp::eval::study::{read_rows, Report};
+
+#[derive(serde::Deserialize)]
+struct Regression {
+    objects: Vec<String>,
+    trials: usize,
+    seed: u64,
+    distractors: usize,
+    bounds: Bounds,
+}
+
+#[derive(serde::Deserialize)]
+struct Bounds {
+    min_detected_rate: f64,
+    min_grasp_rate: f64,
+    max_gaze_point_error_m: f64,
+}
+
+fn study(out: &Path, reg: &Regression, objects: &str, extra: &[&str]) {
+    let trials = reg.trials.to_string();
+    let seed = reg.seed.to_string();
+    let distractors = reg.distractors.to_string();
+    let mut args = vec![
+        "study",
+        "--scene",
+        "scenes/paper-table1.toml",
+        "--objects",
+        objects,
+        "--trials",
+        &trials,
+        "--seed",
+        &seed,
+        "--distractors",
+        &distractors,
+        "--latency-configs",
+        "",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ];
+    args.extend_from_slice(extra);
+    let (code, stdout, err) = gazegrasp(&args);
+    assert_eq!(code, 0, "{args:?}: {err}");
+    assert!(stdout.contains("Table I"), "{stdout}");
+}
+
+#[test]
+fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
+    let reg: Regression = toml::from_str(
+        &std::fs::read_to_string("headless/regression.toml").expect("regression file"),
+    )
+    .expect("regression file parses");
+    let d = tmp("reduced");
+    let full = d.join("full");
+    study(&full, &reg, &reg.objects.join(","), &[]);
+    let report: Report = serde_json::from_str(
+        &std::fs::read_to_string(full.join("report.json")).expect("report.json"),
+    )
+    .expect("report parses");
+    let rows = read_rows(&full.join("results.jsonl")).expect("rows");
+    assert_eq!(rows.len(), reg.objects.len() * reg.trials);
+    assert!(full.join("report.md").exists());
+    let n = rows.len() as f64;
+    let detected = rows.iter().filter(|r| r.detected).count() as f64 / n;
+    let grasped = rows.iter().filter(|r| r.grasped).count() as f64 / n;
+    for r in &rows {
+        eprintln!(
+            "trial {} {}: detected {} grasped {} {:?} {:?} gaze error {:?}",
+            r.trial,
+            r.object,
+            r.detected,
+            r.grasped,
+            r.failure,
+            r.failure_detail,
+            r.gaze_point_error_m
+        );
+        // Failures are named, successes are not.
+        assert_eq!(r.failure.is_none(), r.grasped, "{r:?}");
+    }
+    eprintln!(
+        "detected {detected:.2}, grasped {grasped:.2}, {:?}",
+        report.latency_ms
+    );
+    assert!(
+        detected >= reg.bounds.min_detected_rate,
+        "detected {detected}"
+    );
+    assert!(grasped >= reg.bounds.min_grasp_rate, "grasped {grasped}");
+    let gaze = report.gaze_point_error_m_median.expect("gaze points");
+    assert!(
+        gaze <= reg.bounds.max_gaze_point_error_m,
+        "gaze point off by {gaze} m"
+    );
+    assert_eq!(
+        report.per_category.len(),
+        3,
+        "seen, familiar and unseen: {:?}",
+        report.per_category
+    );
+    assert!(report.latency_ms.total > 0.0);
+
+    // Two shards of one object's trials, merged, equal the unsharded trials.
+    let one = &reg.objects[0];
+    let (s0, s1) = (d.join("s0"), d.join("s1"));
+    study(
+        &s0,
+        &reg,
+        one,
+        &["--shard-index", "0", "--shard-count", "2"],
+    );
+    study(
+        &s1,
+        &reg,
+        one,
+        &["--shard-index", "1", "--shard-count", "2"],
+    );
+    let merged = d.join("merged");
+    let (code, _, err) = gazegrasp(&[
+        "merge",
+        s0.to_str().unwrap(),
+        s1.to_str().unwrap(),
+        s0.to_str().unwrap(),
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let m = read_rows(&merged.join("results.jsonl")).expect("merged rows");
+    let want: Vec<_> = rows.iter().filter(|r| &r.object == one).collect();
+    assert_eq!(m.len(), want.len(), "duplicates are dropped");
+    for (a, b) in m.iter().zip(want) {
+        assert_eq!(a.outcome(), b.outcome(), "trial {}", a.trial);
+    }
+
+    // A rerun with everything done runs nothing; a torn last row is dropped and redone.
+    let path = full.join("results.jsonl");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines: Vec<&str> = text.lines().collect();
+    let last = lines.pop().unwrap();
+    let torn = format!("{}\n{}", lines.join("\n"), &last[..last.len() / 2]);
+    std::fs::write(&path, torn).unwrap();
+    study(&full, &reg, &reg.objects.join(","), &[]);
+    let again = read_rows(&path).expect("rows");
+    assert_eq!(again.len(), rows.len());
+    let by_id = |id| {
+        again
+            .iter()
+            .find(|r| r.trial == id)
+            .expect("trial")
+            .outcome()
+    };
+    for r in &rows {
+        assert_eq!(by_id(r.trial), r.outcome(), "trial {}", r.trial);
+    }
+}
+
+fn rejects(args: &[&str], needles: &[&str]) {
+    let (code, _, err) = gazegrasp(args);
+    assert_ne!(code, 0, "{args:?}: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!err.contains("grasped"), "{args:?} ran trials: {err}");
+    for n in needles {
+        assert!(err.contains(n), "{args:?}: `{n}` not in: {err}");
+    }
+}
+
+#[test]
+fn bad_study_input_fails_before_any_trial() {
+    let d = tmp("bad");
+    let out = d.join("o");
+    let o = out.to_str().unwrap();
+    rejects(
+        &["study", "--scene", "scenes/nope.toml", "--out", o],
+        &["scenes/nope.toml"],
+    );
+    rejects(
+        &["study", "--model", "models/missing.safetensors", "--out", o],
+        &["models/missing.safetensors"],
+    );
+    rejects(
+        &["study", "--objects", "teapot", "--out", o],
+        &["teapot", "paper-table1"],
+    );
+    rejects(
+        &[
+            "study",
+            "--shard-index",
+            "2",
+            "--shard-count",
+            "2",
+            "--out",
+            o,
+        ],
+        &["shard 2 of 2"],
+    );
+    rejects(
+        &["study", "--shard-index", "1", "--out", o],
+        &["shard count"],
+    );
+    let file = d.join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    rejects(
+        &["study", "--out", file.join("sub").to_str().unwrap()],
+        &["a-file"],
+    );
+    rejects(
+        &["study", "--latency-configs", "huge", "--out", o],
+        &["huge"],
+    );
+    rejects(
+        &["merge", d.to_str().unwrap(), "--out", o],
+        &["results.jsonl"],
+    );
+}
