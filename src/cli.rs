@@ -38,6 +38,9 @@ enum Command {
         seed: u64,
         #[arg(long, default_value = DEFAULT_MODEL)]
         model: PathBuf,
+        /// The rerun recording (default: OUT/demo.rrd).
+        #[arg(long)]
+        rrd: Option<PathBuf>,
     },
     /// The seen/familiar/unseen study: per object of the scene, trials with it among
     /// distractors; detection and grasp rates, failure reasons and the latency table.
@@ -72,6 +75,9 @@ enum Command {
         /// GraspFormer configs timed for the latency table besides the shipped model.
         #[arg(long, value_delimiter = ',', default_value = "tiny,small,base")]
         latency_configs: Vec<String>,
+        /// Log the run for the rerun viewer to this .rrd file.
+        #[arg(long)]
+        rrd: Option<PathBuf>,
     },
     /// Merges study folders (e.g. shards) into one, de-duplicating trials by id.
     Merge {
@@ -126,6 +132,17 @@ enum Command {
     Pupil {
         #[arg(required = true)]
         images: Vec<PathBuf>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Scores the eye tracker on rendered frames against the eye model's truth: pupil
+    /// error, detection and blink rejection, gaze error in both modes, timings, and
+    /// robustness cases.
+    EyeEval {
+        #[arg(long, default_value_t = 2000)]
+        frames: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -286,7 +303,9 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             objects,
             seed,
             model,
+            rrd,
         } => {
+            let rrd = rrd.unwrap_or_else(|| out.join("demo.rrd"));
             let scene = Scene::from_str(
                 crate::scene::PAPER_TABLE1,
                 Path::new("scenes/paper-table1.toml"),
@@ -300,7 +319,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 latency_configs: Vec::new(),
                 ..StudyOptions::default()
             };
-            study(scene, opts, &model, &out, Shard::ALL)
+            study(scene, opts, &model, &out, Shard::ALL, Some(&rrd))
         }
         Command::Study {
             scene,
@@ -313,6 +332,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             shard_index,
             shard_count,
             latency_configs,
+            rrd,
         } => {
             let shard = Shard::resolve(shard_index, shard_count, |k| std::env::var(k).ok())?;
             if trials == 0 {
@@ -345,7 +365,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 latency_configs,
                 ..StudyOptions::default()
             };
-            study(scene, opts, &model, &out, shard)
+            study(scene, opts, &model, &out, shard, rrd.as_deref())
         }
         Command::Merge { dirs, out } => {
             let r = crate::eval::study::merge(&dirs, &out)?;
@@ -555,6 +575,30 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::EyeEval { frames, seed, json } => {
+            check_output(json.as_deref())?;
+            if frames == 0 {
+                bail!("--frames 0: nothing to evaluate");
+            }
+            let opts = crate::eval::eye_eval::EyeEvalOptions {
+                frames,
+                seed,
+                ..Default::default()
+            };
+            let step = (frames / 20).max(1);
+            let r = crate::eval::eye_eval::run(&opts, |done, total| {
+                if done % step == 0 || done == total {
+                    eprintln!("[{done:>5}/{total}] frames");
+                }
+            })?;
+            let text = serde_json::to_string_pretty(&r)?;
+            println!("{text}");
+            if let Some(p) = json {
+                crate::io::write_json(&p, &r)?;
+                eprintln!("wrote {}", p.display());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Pupil { images, json } => {
             check_output(json.as_deref())?;
             let cfg = crate::eye::pupil::PupilConfig::default();
@@ -688,6 +732,7 @@ fn study(
     model: &Path,
     out: &Path,
     shard: Shard,
+    rrd: Option<&Path>,
 ) -> Result<ExitCode> {
     let specs = crate::eval::study::trials(&scene, &opts)?;
     // The output folder must take files before hours of trials start.
@@ -704,6 +749,9 @@ fn study(
     );
     let start = std::time::Instant::now();
     let mut ctx = StudyContext::new(scene, opts, model)?;
+    if let Some(p) = rrd {
+        ctx.rrd = Some(crate::eval::rrd::RrdLog::create(p)?);
+    }
     let r = crate::eval::study::run(&mut ctx, shard, out, |rows, total| {
         let last = rows.last().expect("one row");
         let det = rows.iter().filter(|r| r.detected).count();
@@ -725,6 +773,10 @@ fn study(
         );
     })?;
     print_study(&r);
+    if let Some(log) = ctx.rrd.take() {
+        log.finish()?;
+        eprintln!("wrote {}", rrd.expect("given").display());
+    }
     eprintln!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -28,7 +28,9 @@ use crate::fusion::{
 };
 use crate::grasp::crop::{input, CropSpec};
 use crate::grasp::data::Sample;
+use crate::grasp::decode::MapSet;
 use crate::grasp::evaluate::map_set;
+use crate::grasp::rect::GraspRect;
 use crate::grasp::{GraspFormer, ModelError};
 use crate::math::Pose;
 use crate::robot::driver::{ArmDriver, DriverError};
@@ -70,6 +72,27 @@ pub trait Sensors {
     /// the calibration).
     fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError>;
 }
+
+/// Sees what the pipeline sees and decides, as it happens (for logging and viewers).
+/// Every method does nothing unless overridden.
+pub trait PickObserver {
+    /// An RGB-D frame of the hand camera (`view`: "overview" or "grasp").
+    fn rgbd(&mut self, _view: &str, _frame: &RgbdFrame, _base_from_camera: &Pose) {}
+    /// One instant of the near-eye cameras, what the detector found in each image and
+    /// the gaze ray it gave (base frame), if any.
+    fn eyes(&mut self, _frame: &EyeFrame, _obs: &[PupilObs], _ray_base: Option<&GazeRay>) {}
+    /// The confirmed fixation (base frame) and where it meets the cloud.
+    fn gaze_point(&mut self, _ray: &GazeRay, _point: &Point3<f64>) {}
+    /// The network's maps over its crop, and the gaze in the grasp view.
+    fn maps(&mut self, _maps: &MapSet, _spec: &CropSpec, _gaze: &GazeInImage) {}
+    /// The chosen grasp, in the grasp view and in the base.
+    fn grasp(&mut self, _rect: &GraspRect, _grasp: &GraspInBase) {}
+}
+
+/// An observer that ignores everything.
+pub struct NoObserver;
+
+impl PickObserver for NoObserver {}
 
 /// The calibrations the pipeline needs.
 #[derive(Clone, Debug)]
@@ -347,6 +370,7 @@ impl<'m> Pipeline<'m> {
         &self,
         rig: &mut R,
         log: &mut PickLog,
+        observer: &mut dyn PickObserver,
     ) -> Result<(GazeRay, f64, f64), PipelineError> {
         let base_from_head = rig.base_from_head()?;
         let mut filter = FixationFilter::new(self.cfg.fixation.clone());
@@ -364,17 +388,16 @@ impl<'m> Pipeline<'m> {
             let ray = gaze_ray(&obs, &self.calib.tracker, self.cfg.mode);
             est += b.elapsed().as_secs_f64();
             with_gaze += ray.is_some() as usize;
+            let to_base = |r: GazeRay| GazeRay {
+                origin: base_from_head * r.origin,
+                direction: Unit::new_normalize(base_from_head.rotation * r.direction.into_inner()),
+                ..r
+            };
+            observer.eyes(&frame, &obs, ray.map(to_base).as_ref());
             if let Some(f) = filter.push(frame.time_s, ray) {
                 log.eye_frames = frames;
                 log.fixation_s = Some(f.end_s - start);
-                let r = f.ray;
-                let ray = GazeRay {
-                    origin: base_from_head * r.origin,
-                    direction: Unit::new_normalize(
-                        base_from_head.rotation * r.direction.into_inner(),
-                    ),
-                    ..r
-                };
+                let ray = to_base(f.ray);
                 let n = frames as f64;
                 return Ok((ray, acq / n * 1e3, est / n * 1e3));
             }
@@ -395,6 +418,7 @@ impl<'m> Pipeline<'m> {
         &self,
         rig: &mut R,
         log: &mut PickLog,
+        observer: &mut dyn PickObserver,
     ) -> Result<(), PipelineError> {
         // The table from above.
         let now = self.base_from_camera(rig)?;
@@ -402,10 +426,11 @@ impl<'m> Pipeline<'m> {
         self.move_camera(rig, &overview)?;
         let frame = rig.rgbd()?;
         let base_from_camera = self.base_from_camera(rig)?;
+        observer.rgbd("overview", &frame, &base_from_camera);
         let cloud = self.cloud(&frame, &base_from_camera);
 
         // The user's choice.
-        let (ray, eye_acq_ms, eye_ms) = self.fixate(rig, log)?;
+        let (ray, eye_acq_ms, eye_ms) = self.fixate(rig, log, observer)?;
         log.gaze_origin_base = Some(arr(&ray.origin));
         log.gaze_direction_base = Some(ray.direction.into_inner().into());
         log.gaze_sigma_deg = Some(ray.sigma_rad.to_degrees());
@@ -415,6 +440,7 @@ impl<'m> Pipeline<'m> {
             .ok_or(PipelineError::GazeOffScene)?;
         let intersect_ms = g.elapsed().as_secs_f64() * 1e3;
         log.gaze_point_base = Some(arr(&point));
+        observer.gaze_point(&ray, &point);
 
         // Look at it from above.
         let close = down_camera(
@@ -426,6 +452,7 @@ impl<'m> Pipeline<'m> {
         let frame = rig.rgbd()?;
         let rgbd_ms = a.elapsed().as_secs_f64() * 1e3;
         let base_from_camera = self.base_from_camera(rig)?;
+        observer.rgbd("grasp", &frame, &base_from_camera);
         let k = frame.intrinsics;
         let pc = base_from_camera.inverse() * point;
         let (u, v) = k.project(&pc).ok_or(PipelineError::GazeOffView)?;
@@ -476,6 +503,8 @@ impl<'m> Pipeline<'m> {
         let Choice { rect, quality, .. } = choose(&set, &spec, &region, &view, &gaze, fc)?;
         let grasp = grasp_in_base(&rect, &view, &plane, &base_from_camera)?;
         let detection = d.elapsed().as_secs_f64() * 1e3;
+        observer.maps(&set, &spec, &gaze);
+        observer.grasp(&rect, &grasp);
         log.rect = Some([rect.x, rect.y, rect.angle_rad, rect.width_px, rect.jaw_px]);
         log.quality = Some(quality);
         log.grasp = Some(grasp);

@@ -3,8 +3,10 @@
 //! perception or control path may depend on this module.
 
 pub mod bench;
+pub mod eye_eval;
 pub mod grasp_dataset;
 pub mod render_files;
+pub mod rrd;
 pub mod scripted;
 pub mod simrig;
 pub mod study;

@@ -67,6 +67,11 @@ impl<'r> SimRig<'r> {
         }
     }
 
+    /// The meshes the renderer draws (for loggers).
+    pub fn meshes(&self) -> &SceneMeshes {
+        &self.meshes
+    }
+
     pub fn world(&self) -> &SimWorld {
         &self.arm.world
     }

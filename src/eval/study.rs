@@ -275,6 +275,8 @@ pub struct StudyContext {
     pub criteria: PickCriteria,
     /// The user's calibration, done before the first trial.
     pub calib: Option<Calibration>,
+    /// Where the run is logged for rerun, if anywhere.
+    pub rrd: Option<super::rrd::RrdLog>,
     pub config_hash: String,
 }
 
@@ -332,6 +334,7 @@ impl StudyContext {
             sim,
             criteria: PickCriteria::default(),
             calib: None,
+            rrd: None,
             config_hash,
         })
     }
@@ -409,7 +412,15 @@ impl StudyContext {
             device: Device::Cpu,
         };
         let mut log = PickLog::default();
-        let result = pipeline.pick(&mut rig, &mut log);
+        let mut none = crate::pipeline::NoObserver;
+        let observer: &mut dyn crate::pipeline::PickObserver = match self.rrd.as_mut() {
+            Some(r) => {
+                rig.arm.observer = Some(r.begin_trial(spec.id, rig.world(), rig.meshes())?);
+                r
+            }
+            None => &mut none,
+        };
+        let result = pipeline.pick(&mut rig, &mut log, observer);
         // Judge: which object is under the chosen grasp, and is the intended one held?
         let selected = log.rect.and_then(|r| {
             let w = rig.world();
@@ -504,7 +515,7 @@ impl StudyContext {
             }
         }
         let w = rig.world();
-        Ok(TrialRow {
+        let row = TrialRow {
             trial: spec.id,
             seed: spec.seed,
             config_hash: self.config_hash.clone(),
@@ -522,7 +533,12 @@ impl StudyContext {
             sim_time_s: w.time_s(),
             latency_ms: log.latency.clone(),
             log,
-        })
+        };
+        drop(rig);
+        if let Some(r) = self.rrd.as_mut() {
+            r.end_trial(&row)?;
+        }
+        Ok(row)
     }
 }
 

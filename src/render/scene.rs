@@ -20,10 +20,12 @@ pub const ROBOT_ID_BASE: u32 = 2000;
 
 /// Meshes that do not change between frames, built once per world.
 pub struct SceneMeshes {
-    table: (Arc<TriMesh>, Pose, [f32; 3]),
-    objects: Vec<Arc<TriMesh>>,
+    /// The table's mesh, pose in the world and colour.
+    pub table: (Arc<TriMesh>, Pose, [f32; 3]),
+    /// Per object, its mesh in the object frame.
+    pub objects: Vec<Arc<TriMesh>>,
     /// Per robot link: its visual meshes in the link frame.
-    links: Vec<Vec<(Arc<TriMesh>, [f32; 3])>>,
+    pub links: Vec<Vec<(Arc<TriMesh>, [f32; 3])>>,
 }
 
 fn link_mesh(shape: &Shape) -> TriMesh {

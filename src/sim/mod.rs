@@ -7,5 +7,5 @@ mod arm;
 pub mod shapes;
 mod world;
 
-pub use arm::SimArm;
+pub use arm::{Observer, SimArm};
 pub use world::{ContactReport, SimConfig, SimObject, SimWorld};

@@ -1,0 +1,52 @@
+//! `gazegrasp eye-eval` on a fixed seed: the tracker's accuracy bounds, both gaze modes,
+//! and the report's fields.
+
+mod common;
+use common::{fails_with, gazegrasp};
+
+#[test]
+fn eye_eval_meets_its_bounds_on_a_fixed_seed() {
+    let d = common::tmp("eye-eval", "run");
+    let out = d.join("eye.json");
+    let (code, _, err) = gazegrasp(&[
+        "eye-eval",
+        "--frames",
+        "60",
+        "--seed",
+        "3",
+        "--json",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&r).unwrap());
+    let f = |path: &[&str]| -> f64 {
+        let mut v = &r;
+        for p in path {
+            v = &v[p];
+        }
+        v.as_f64().unwrap_or_else(|| panic!("{path:?} missing"))
+    };
+    assert_eq!(f(&["frames"]), 60.0);
+    for key in [
+        "detection_rate_5px",
+        "blink_rejection_rate",
+        "ms_per_eye_image",
+        "ms_per_gaze_estimate",
+    ] {
+        assert!(f(&[key]).is_finite(), "{key}");
+    }
+    // Bounds this tracker meets today (the targets are in README.md).
+    assert!(f(&["pupil_error_px", "median"]) <= 0.3);
+    assert!(f(&["blink_rejection_rate"]) >= 0.99);
+    assert!(f(&["detection_rate_5px"]) >= 0.6);
+    let refr = f(&["gaze_error_deg_refraction", "median"]);
+    let paper = f(&["gaze_error_deg_paper_model", "median"]);
+    assert!(refr <= 2.0, "refraction-mode gaze error {refr} deg");
+    assert!(
+        paper > refr,
+        "the paper's model ({paper}) should cost accuracy"
+    );
+    fails_with(&["eye-eval", "--frames", "0"], &["--frames"]);
+}
