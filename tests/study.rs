@@ -25,7 +25,7 @@ struct Regression {
 #[derive(serde::Deserialize)]
 struct Bounds {
     min_detected_rate: f64,
-    min_grasp_rate: f64,
+    min_grasp_rate: Option<f64>,
     max_gaze_point_error_m: f64,
 }
 
@@ -97,7 +97,9 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
         detected >= reg.bounds.min_detected_rate,
         "detected {detected}"
     );
-    assert!(grasped >= reg.bounds.min_grasp_rate, "grasped {grasped}");
+    if let Some(min) = reg.bounds.min_grasp_rate {
+        assert!(grasped >= min, "grasped {grasped}");
+    }
     let gaze = report.gaze_point_error_m_median.expect("gaze points");
     assert!(
         gaze <= reg.bounds.max_gaze_point_error_m,

@@ -21,7 +21,8 @@ struct EyeUniform {
     leds: array<vec4<f32>, 4>,
 };
 
-@group(0) @binding(0) var<uniform> u: EyeUniform;
+// Read-only storage, not uniform: lavapipe would compile a shader variant per frame.
+@group(0) @binding(0) var<storage, read> u: EyeUniform;
 
 const SKIN: u32 = 1u;
 const LASH: u32 = 2u;

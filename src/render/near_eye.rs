@@ -82,8 +82,9 @@ struct EyeUniform {
 
 pub(super) struct EyePipeline {
     pipeline: wgpu::RenderPipeline,
-    layout: wgpu::BindGroupLayout,
     uniform: wgpu::Buffer,
+    /// The uniform's bind group, made once.
+    bind: wgpu::BindGroup,
     /// Target texture, readback buffer, size, padded row bytes.
     target: Option<(wgpu::Texture, wgpu::Buffer, (u32, u32), u32)>,
 }
@@ -102,7 +103,7 @@ impl EyePipeline {
                 binding: 0,
                 visibility: wgpu::ShaderStages::FRAGMENT,
                 ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Uniform,
+                    ty: wgpu::BufferBindingType::Storage { read_only: true },
                     has_dynamic_offset: false,
                     min_binding_size: None,
                 },
@@ -140,13 +141,21 @@ impl EyePipeline {
         let uniform = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("eye-uniform"),
             size: std::mem::size_of::<EyeUniform>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
+        });
+        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("eye"),
+            layout: &layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: uniform.as_entire_binding(),
+            }],
         });
         EyePipeline {
             pipeline,
-            layout,
             uniform,
+            bind,
             target: None,
         }
     }
@@ -250,16 +259,9 @@ impl Renderer {
             pipe.target = Some((tex, readback, dims, row));
         }
         let (tex, readback, _, row) = pipe.target.as_ref().expect("made");
-        let row = *row;
-        let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("eye"),
-            layout: &pipe.layout,
-            entries: &[wgpu::BindGroupEntry {
-                binding: 0,
-                resource: pipe.uniform.as_entire_binding(),
-            }],
-        });
         let view = tex.create_view(&Default::default());
+        let row = *row;
+        let bind = &pipe.bind;
         let mut enc = device.create_command_encoder(&Default::default());
         {
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
@@ -279,7 +281,7 @@ impl Renderer {
                 multiview_mask: None,
             });
             pass.set_pipeline(&pipe.pipeline);
-            pass.set_bind_group(0, &bind, &[]);
+            pass.set_bind_group(0, bind, &[]);
             pass.draw(0..3, 0..1);
         }
         super::gpu::copy_to_buffer(&mut enc, tex, readback, 0, row);
@@ -315,6 +317,8 @@ impl Renderer {
             }
         };
         readback.unmap();
+        // Let the device retire this frame's command buffers now.
+        let _ = device.poll(wgpu::PollType::Poll);
         self.take_error()?;
         Ok(img)
     }
