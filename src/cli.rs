@@ -86,6 +86,15 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Writes the arm as a MuJoCo MJCF model, for franka-sim (`FR3_MJCF=FILE`), so the
+    /// Franka driver can run against a simulated robot with the twin's kinematics.
+    ExportMjcf {
+        #[arg(long)]
+        out: PathBuf,
+        /// Robot description (default: the embedded Panda).
+        #[arg(long)]
+        urdf: Option<PathBuf>,
+    },
     /// Picks each object of a scene with a grasp computed from its geometry.
     ScriptedPick {
         /// Scene file (default: the embedded scenes/paper-objects.toml).
@@ -370,6 +379,13 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
         Command::Merge { dirs, out } => {
             let r = crate::eval::study::merge(&dirs, &out)?;
             print_study(&r);
+            eprintln!("wrote {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::ExportMjcf { out, urdf } => {
+            let model = load_model(urdf.as_deref())?;
+            let text = crate::robot::mjcf::to_mjcf(&model, 7);
+            crate::io::write_atomic(&out, text.as_bytes())?;
             eprintln!("wrote {}", out.display());
             Ok(ExitCode::SUCCESS)
         }

@@ -7,6 +7,7 @@ pub mod eval;
 pub mod eye;
 pub mod fusion;
 pub mod grasp;
+pub mod hw;
 pub mod io;
 pub mod math;
 pub mod pipeline;

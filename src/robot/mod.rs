@@ -4,6 +4,7 @@
 
 pub mod driver;
 pub mod kinematics;
+pub mod mjcf;
 pub mod model;
 pub mod motion;
 pub mod trajectory;
