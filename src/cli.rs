@@ -86,6 +86,32 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Records a session: the simulated rig's calibration and one gaze-guided pick of
+    /// OBJECT (among distractors), every frame, head pose, joint state and command, into
+    /// DIR (format in `gazegrasp::session`); the pipeline's own log goes to DIR/pick.json.
+    Record {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "mouse")]
+        object: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Scene file (default: the embedded scenes/paper-table1.toml).
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+    },
+    /// Feeds a recorded session back through the pipeline (calibration, then the pick)
+    /// with no simulator or hardware, and reports the gaze point and grasp, and whether
+    /// they equal the recording's.
+    Replay {
+        dir: PathBuf,
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Writes the arm as a MuJoCo MJCF model, for franka-sim (`FR3_MJCF=FILE`), so the
     /// Franka driver can run against a simulated robot with the twin's kinematics.
     ExportMjcf {
@@ -380,6 +406,63 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             let r = crate::eval::study::merge(&dirs, &out)?;
             print_study(&r);
             eprintln!("wrote {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Record {
+            out,
+            object,
+            seed,
+            scene,
+            model,
+        } => {
+            let scene = match scene {
+                Some(p) => Scene::load(&p, None)?,
+                None => Scene::from_str(
+                    crate::scene::PAPER_TABLE1,
+                    Path::new("scenes/paper-table1.toml"),
+                    None,
+                )?,
+            };
+            let opts = StudyOptions {
+                trials_per_object: 1,
+                seed,
+                only: vec![object],
+                latency_configs: Vec::new(),
+                ..StudyOptions::default()
+            };
+            let mut ctx = StudyContext::new(scene, opts, &model)?;
+            let spec = crate::eval::study::trials(&ctx.scene, &ctx.opts)?[0].clone();
+            ctx.record = Some(out.clone());
+            let row = ctx.run(&spec)?;
+            let pick = ctx.last_pick.take().unwrap_or_default();
+            crate::io::write_json(&out.join("pick.json"), &pick)?;
+            crate::io::write_json(&out.join("trial.json"), &row)?;
+            println!(
+                "recorded {}: {} ({}); gaze point {:?}",
+                out.display(),
+                row.object,
+                row.outcome(),
+                pick.gaze_point_base
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Replay { dir, model, json } => {
+            check_output(json.as_deref())?;
+            let report = replay_session(&dir, &model)?;
+            println!(
+                "replayed {}: {} ({} events, {} left); gaze point {:?}; matches the recording: {}",
+                dir.display(),
+                report.result,
+                report.events_used,
+                report.events_left,
+                report.pick.gaze_point_base,
+                report
+                    .matches_recording
+                    .map_or("no pick.json to compare".to_owned(), |m| m.to_string())
+            );
+            if let Some(j) = json {
+                crate::io::write_json(&j, &report)?;
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::ExportMjcf { out, urdf } => {
@@ -795,6 +878,92 @@ fn study(
     }
     eprintln!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// What `gazegrasp replay` reports.
+#[derive(serde::Serialize)]
+struct ReplayReport {
+    /// `ok`, or the pipeline's failure kind.
+    result: String,
+    pick: crate::pipeline::PickLog,
+    /// Whether the gaze point, grasp rectangle and grasp equal those in DIR/pick.json.
+    matches_recording: Option<bool>,
+    events_used: usize,
+    events_left: usize,
+}
+
+fn replay_session(dir: &Path, model_path: &Path) -> Result<ReplayReport> {
+    use crate::session::Replay;
+    let mut replay = Replay::open(dir)?;
+    let meta = &replay.header.meta;
+    let field = |k: &str| {
+        meta.get(k).with_context(|| {
+            format!(
+                "{}: meta.{k} is missing",
+                dir.join("session.json").display()
+            )
+        })
+    };
+    let t: [f64; 7] =
+        serde_json::from_value(field("tcp_from_camera")?.clone()).with_context(|| {
+            format!(
+                "{}: meta.tcp_from_camera",
+                dir.join("session.json").display()
+            )
+        })?;
+    if field("rig")?.as_str() != Some("default") {
+        bail!(
+            "{}: meta.rig {}: only the default head rig is known",
+            dir.join("session.json").display(),
+            field("rig")?
+        );
+    }
+    let model = crate::grasp::GraspFormer::load(model_path, &candle_core::Device::Cpu)?;
+    let mut p = crate::pipeline::Pipeline {
+        cfg: crate::pipeline::PipelineConfig::default(),
+        calib: crate::pipeline::Calibration {
+            tracker: crate::render::rig::Rig::default_rig()?.tracker_calib(),
+            tcp_from_camera: crate::session::pose_from(&t),
+        },
+        model: &model,
+        chain: crate::robot::kinematics::Chain::panda_arm(&RobotModel::panda())?,
+        device: candle_core::Device::Cpu,
+    };
+    p.calibrate(&mut replay)
+        .context("calibrating from the recording")?;
+    let mut pick = crate::pipeline::PickLog::default();
+    let result = match p.pick(&mut replay, &mut pick, &mut crate::pipeline::NoObserver) {
+        Ok(()) => "ok".to_owned(),
+        Err(e) => {
+            if let crate::pipeline::PipelineError::Driver(d) = &e {
+                bail!("replaying {}: {d}", dir.display());
+            }
+            e.kind().to_owned()
+        }
+    };
+    let recorded = dir.join("pick.json");
+    let matches_recording = if recorded.exists() {
+        let text = std::fs::read_to_string(&recorded)
+            .with_context(|| format!("{}: cannot read", recorded.display()))?;
+        let r: crate::pipeline::PickLog = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a pick log", recorded.display()))?;
+        Some(
+            r.gaze_point_base == pick.gaze_point_base
+                && r.rect == pick.rect
+                && serde_json::to_value(r.grasp.as_ref())?
+                    == serde_json::to_value(pick.grasp.as_ref())?,
+        )
+    } else {
+        None
+    };
+    let events_used = *replay.done.borrow();
+    Ok(ReplayReport {
+        result,
+        pick,
+        matches_recording,
+        events_used,
+        events_left: replay.remaining(),
+    })
 }
 
 fn print_study(r: &crate::eval::study::Report) {

@@ -15,4 +15,5 @@ pub mod render;
 pub mod rng;
 pub mod robot;
 pub mod scene;
+pub mod session;
 pub mod sim;

@@ -28,6 +28,7 @@ use crate::robot::kinematics::Chain;
 use crate::robot::model::RobotModel;
 use crate::robot::motion::Motion;
 use crate::scene::{ObjectPlacement, Scene};
+use crate::session::{pose7, Recorder};
 use crate::sim::{SimConfig, SimWorld};
 
 /// Which trials this process runs: those whose id modulo `count` is `index`.
@@ -278,6 +279,11 @@ pub struct StudyContext {
     /// Where the run is logged for rerun, if anywhere.
     pub rrd: Option<super::rrd::RrdLog>,
     pub config_hash: String,
+    /// A session folder to record the rig into (`gazegrasp record`): the calibration,
+    /// then each trial, through [`crate::session::Recorder`].
+    pub record: Option<PathBuf>,
+    /// What the pipeline logged in the last trial.
+    pub last_pick: Option<PickLog>,
 }
 
 fn category_of(scene: &Scene, name: &str) -> String {
@@ -336,6 +342,8 @@ impl StudyContext {
             calib: None,
             rrd: None,
             config_hash,
+            record: None,
+            last_pick: None,
         })
     }
 
@@ -367,8 +375,23 @@ impl StudyContext {
                 chain: Chain::panda_arm(&self.robot)?,
                 device: Device::Cpu,
             };
-            p.calibrate(&mut simrig)
-                .context("calibrating the simulated user")?;
+            match &self.record {
+                Some(dir) => {
+                    let meta = serde_json::json!({
+                        "scene": self.scene.source.display().to_string(),
+                        "seed": self.opts.seed,
+                        "tcp_from_camera": pose7(&tcp_from_camera),
+                        "rig": "default",
+                    });
+                    let mut rec = Recorder::create(simrig, dir, meta, false)?;
+                    p.calibrate(&mut rec)
+                        .context("calibrating the simulated user")?;
+                    rec.flush()?;
+                }
+                None => p
+                    .calibrate(&mut simrig)
+                    .context("calibrating the simulated user")?,
+            }
             self.calib = Some(p.calib);
         }
         Ok(self.calib.as_ref().expect("just set"))
@@ -420,7 +443,17 @@ impl StudyContext {
             }
             None => &mut none,
         };
-        let result = pipeline.pick(&mut rig, &mut log, observer);
+        let result = match &self.record {
+            Some(dir) => {
+                let mut rec = Recorder::create(rig, dir, serde_json::Value::Null, true)?;
+                let r = pipeline.pick(&mut rec, &mut log, observer);
+                rec.flush()?;
+                rig = rec.into_inner();
+                r
+            }
+            None => pipeline.pick(&mut rig, &mut log, observer),
+        };
+        self.last_pick = Some(log.clone());
         // Judge: which object is under the chosen grasp, and is the intended one held?
         let selected = log.rect.and_then(|r| {
             let w = rig.world();

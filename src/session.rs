@@ -1,0 +1,665 @@
+//! Recorded sessions: everything a rig gave the pipeline, written as it happens, and a
+//! replay rig that feeds it back, so a run can be repeated with no hardware.
+//!
+//! [`Recorder`] wraps any rig (`Sensors + ArmDriver`, simulated or real) and logs each
+//! call and its answer; [`Replay`] implements the same traits from the log. The pipeline
+//! is deterministic given its inputs, so a replay asks the same questions in the same
+//! order: each answer is returned from the log, and each command the pipeline sends is
+//! checked against the recorded one, so a replay that diverges (other weights, other
+//! code) stops with an error naming the event instead of silently drifting.
+//!
+//! The directory format (version 1):
+//!
+//! - `session.json`: `{"format": "gazegrasp-session", "version": 1, "dof", "control_period_s",
+//!   "meta": {...}}` (`meta` is free-form: scene, seed, calibrations of the recording rig).
+//! - `events.jsonl`: one JSON object per call, in call order, tagged by `"event"`:
+//!   `rgbd` (`rgb`, `depth` file names, `intrinsics`), `eyes` (`time_s`, `images`: file
+//!   names, eye 0 camera 0 first), `head` (`pose`: `[x, y, z, qw, qx, qy, qz]`, base from
+//!   head), `target` (`point` or null), `state` (`q`, `dq`, `gripper_width_m`,
+//!   `gripper_speed_mps`, `time_s`), `joints` (`q`, `dq`), `gripper` (the command),
+//!   `tick`, and `error` (`message`) where a call failed.
+//! - `frames/rgbd_NNNNNN.png` (RGB8), `frames/rgbd_NNNNNN.f32` (depth in metres,
+//!   little-endian f32, row-major, aligned to colour; 0 is no depth) and
+//!   `frames/eye_NNNNNN_K.png` (8-bit grey near-eye images).
+//!
+//! Files are written before the event that names them, so a session cut off mid-run
+//! replays up to its last complete event.
+
+use crate::camera::Intrinsics;
+use crate::eye::image::Gray;
+use crate::math::Pose;
+use crate::pipeline::{EyeFrame, RgbdFrame, Sensors};
+use crate::robot::driver::{ArmDriver, ArmState, DriverError, GripperCommand};
+use nalgebra::{Point3, Quaternion, Translation3, UnitQuaternion};
+use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+
+pub const FORMAT: &str = "gazegrasp-session";
+pub const VERSION: u32 = 1;
+
+/// `session.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionHeader {
+    pub format: String,
+    pub version: u32,
+    pub dof: usize,
+    pub control_period_s: f64,
+    #[serde(default)]
+    pub meta: serde_json::Value,
+}
+
+/// One line of `events.jsonl`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(tag = "event", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Event {
+    Rgbd {
+        rgb: String,
+        depth: String,
+        intrinsics: Intrinsics,
+    },
+    Eyes {
+        time_s: f64,
+        images: Vec<String>,
+    },
+    Head {
+        pose: [f64; 7],
+    },
+    Target {
+        point: Option<[f64; 3]>,
+    },
+    State {
+        q: Vec<f64>,
+        dq: Vec<f64>,
+        gripper_width_m: f64,
+        gripper_speed_mps: f64,
+        time_s: f64,
+    },
+    Joints {
+        q: Vec<f64>,
+        dq: Vec<f64>,
+    },
+    Gripper {
+        command: GripperEvent,
+    },
+    Tick,
+    Error {
+        message: String,
+    },
+}
+
+/// A gripper command as recorded.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum GripperEvent {
+    Move { width_m: f64, speed_mps: f64 },
+    Grasp { speed_mps: f64, force_n: f64 },
+}
+
+impl From<GripperCommand> for GripperEvent {
+    fn from(c: GripperCommand) -> Self {
+        match c {
+            GripperCommand::Move { width_m, speed_mps } => {
+                GripperEvent::Move { width_m, speed_mps }
+            }
+            GripperCommand::Grasp { speed_mps, force_n } => {
+                GripperEvent::Grasp { speed_mps, force_n }
+            }
+        }
+    }
+}
+
+impl Event {
+    fn name(&self) -> &'static str {
+        match self {
+            Event::Rgbd { .. } => "rgbd",
+            Event::Eyes { .. } => "eyes",
+            Event::Head { .. } => "head",
+            Event::Target { .. } => "target",
+            Event::State { .. } => "state",
+            Event::Joints { .. } => "joints",
+            Event::Gripper { .. } => "gripper",
+            Event::Tick => "tick",
+            Event::Error { .. } => "error",
+        }
+    }
+}
+
+/// A pose as `[x, y, z, qw, qx, qy, qz]`.
+pub fn pose7(p: &Pose) -> [f64; 7] {
+    let t = p.translation.vector;
+    let q = p.rotation.quaternion();
+    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
+}
+
+/// A pose from `[x, y, z, qw, qx, qy, qz]`.
+pub fn pose_from(a: &[f64; 7]) -> Pose {
+    Pose::from_parts(
+        Translation3::new(a[0], a[1], a[2]),
+        UnitQuaternion::new_unchecked(Quaternion::new(a[3], a[4], a[5], a[6])),
+    )
+}
+
+fn png(w: usize, h: usize, kind: image::ColorType, px: &[u8]) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut out),
+        px,
+        w as u32,
+        h as u32,
+        kind.into(),
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+fn io_err(device: &str, path: &Path, e: impl std::fmt::Display) -> DriverError {
+    DriverError::Device {
+        device: device.to_owned(),
+        message: format!("{}: {e}", path.display()),
+    }
+}
+
+/// Wraps a rig and records every call into a session directory.
+pub struct Recorder<R> {
+    pub inner: R,
+    dir: PathBuf,
+    events: RefCell<std::io::BufWriter<std::fs::File>>,
+    frames: usize,
+    failed: RefCell<Option<String>>,
+}
+
+impl<R: Sensors + ArmDriver> Recorder<R> {
+    /// Starts a session in `dir` (created; an existing session there is refused) or, with
+    /// `append`, continues the one there (a recording made of several rigs in turn, such
+    /// as a calibration on the bare table and then a pick).
+    pub fn create(
+        inner: R,
+        dir: &Path,
+        meta: serde_json::Value,
+        append: bool,
+    ) -> Result<Self, DriverError> {
+        let dev = "recording";
+        let events_path = dir.join("events.jsonl");
+        std::fs::create_dir_all(dir.join("frames")).map_err(|e| io_err(dev, dir, e))?;
+        let header_path = dir.join("session.json");
+        let frames = if append {
+            let h = read_header(dir)?;
+            if h.dof != inner.dof() {
+                return Err(io_err(
+                    dev,
+                    &header_path,
+                    format!("dof {} recorded, this rig has {}", h.dof, inner.dof()),
+                ));
+            }
+            count_frames(&events_path)?
+        } else {
+            if events_path.exists() {
+                return Err(io_err(
+                    dev,
+                    &events_path,
+                    "a session is already recorded here; choose another folder",
+                ));
+            }
+            let header = SessionHeader {
+                format: FORMAT.into(),
+                version: VERSION,
+                dof: inner.dof(),
+                control_period_s: inner.control_period_s(),
+                meta,
+            };
+            crate::io::write_json(&header_path, &header).map_err(|e| io_err(dev, dir, e))?;
+            0
+        };
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&events_path)
+            .map_err(|e| io_err(dev, &events_path, e))?;
+        Ok(Self {
+            inner,
+            dir: dir.to_owned(),
+            events: RefCell::new(std::io::BufWriter::new(file)),
+            frames,
+            failed: RefCell::new(None),
+        })
+    }
+
+    fn push(&self, e: &Event) {
+        let mut w = self.events.borrow_mut();
+        let line = serde_json::to_string(e).expect("events serialise");
+        if let Err(err) = writeln!(w, "{line}") {
+            self.failed
+                .borrow_mut()
+                .get_or_insert(format!("writing events.jsonl: {err}"));
+        }
+    }
+
+    /// Writes out buffered events; reports the first write error of the session.
+    pub fn flush(&self) -> Result<(), DriverError> {
+        let r = self.events.borrow_mut().flush();
+        if let Some(f) = self.failed.borrow().clone() {
+            return Err(io_err("recording", &self.dir, f));
+        }
+        r.map_err(|e| io_err("recording", &self.dir, e))
+    }
+
+    fn record<T>(
+        &self,
+        r: Result<T, DriverError>,
+        ok: impl FnOnce(&T) -> Event,
+    ) -> Result<T, DriverError> {
+        match &r {
+            Ok(v) => self.push(&ok(v)),
+            Err(e) => self.push(&Event::Error {
+                message: e.to_string(),
+            }),
+        }
+        r
+    }
+
+    /// The wrapped rig (buffered events are flushed first, as on drop).
+    pub fn into_inner(self) -> R {
+        let _ = self.events.borrow_mut().flush();
+        self.inner
+    }
+
+    fn frame_path(&self, name: &str) -> PathBuf {
+        self.dir.join("frames").join(name)
+    }
+}
+
+fn count_frames(events: &Path) -> Result<usize, DriverError> {
+    let n = std::fs::File::open(events)
+        .map(|f| std::io::BufReader::new(f).lines().count())
+        .unwrap_or(0);
+    Ok(n)
+}
+
+impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
+    fn rgbd(&mut self) -> Result<RgbdFrame, DriverError> {
+        let r = self.inner.rgbd();
+        if let Ok(f) = &r {
+            self.frames += 1;
+            let (rgb, depth) = (
+                format!("rgbd_{:06}.png", self.frames),
+                format!("rgbd_{:06}.f32", self.frames),
+            );
+            let png = png(f.width, f.height, image::ColorType::Rgb8, &f.rgb);
+            let bytes: Vec<u8> = f.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
+            for (name, data) in [(&rgb, png), (&depth, Ok(bytes))] {
+                let p = self.frame_path(name);
+                let w = data
+                    .map_err(|e| e.to_string())
+                    .and_then(|d| crate::io::write_atomic(&p, &d).map_err(|e| e.to_string()));
+                if let Err(e) = w {
+                    return Err(io_err("recording", &p, e));
+                }
+            }
+            self.push(&Event::Rgbd {
+                rgb,
+                depth,
+                intrinsics: f.intrinsics,
+            });
+            return r;
+        }
+        self.record(r, |_| unreachable!("handled above"))
+    }
+
+    fn eyes(&mut self) -> Result<EyeFrame, DriverError> {
+        let r = self.inner.eyes();
+        if let Ok(f) = &r {
+            self.frames += 1;
+            let mut images = Vec::new();
+            for (k, g) in f.images.iter().enumerate() {
+                let name = format!("eye_{:06}_{k}.png", self.frames);
+                let p = self.frame_path(&name);
+                let px: Vec<u8> = g
+                    .data
+                    .iter()
+                    .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+                    .collect();
+                let w = png(g.width, g.height, image::ColorType::L8, &px)
+                    .map_err(|e| e.to_string())
+                    .and_then(|d| crate::io::write_atomic(&p, &d).map_err(|e| e.to_string()));
+                if let Err(e) = w {
+                    return Err(io_err("recording", &p, e));
+                }
+                images.push(name);
+            }
+            self.push(&Event::Eyes {
+                time_s: f.time_s,
+                images,
+            });
+            return r;
+        }
+        self.record(r, |_| unreachable!("handled above"))
+    }
+
+    fn base_from_head(&mut self) -> Result<Pose, DriverError> {
+        let r = self.inner.base_from_head();
+        self.record(r, |p| Event::Head { pose: pose7(p) })
+    }
+
+    fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
+        let r = self.inner.show_target(target_base);
+        self.record(r, |_| Event::Target {
+            point: target_base.map(|p| [p.x, p.y, p.z]),
+        })
+    }
+}
+
+impl<R: Sensors + ArmDriver> ArmDriver for Recorder<R> {
+    fn dof(&self) -> usize {
+        self.inner.dof()
+    }
+
+    fn control_period_s(&self) -> f64 {
+        self.inner.control_period_s()
+    }
+
+    fn state(&self) -> ArmState {
+        let s = self.inner.state();
+        self.push(&Event::State {
+            q: s.q.clone(),
+            dq: s.dq.clone(),
+            gripper_width_m: s.gripper_width_m,
+            gripper_speed_mps: s.gripper_speed_mps,
+            time_s: s.time_s,
+        });
+        s
+    }
+
+    fn command_joints(&mut self, q: &[f64], dq: &[f64]) -> Result<(), DriverError> {
+        let r = self.inner.command_joints(q, dq);
+        self.record(r, |_| Event::Joints {
+            q: q.to_vec(),
+            dq: dq.to_vec(),
+        })
+    }
+
+    fn command_gripper(&mut self, cmd: GripperCommand) -> Result<(), DriverError> {
+        let r = self.inner.command_gripper(cmd);
+        self.record(r, |_| Event::Gripper {
+            command: cmd.into(),
+        })
+    }
+
+    fn tick(&mut self) -> Result<(), DriverError> {
+        let r = self.inner.tick();
+        self.record(r, |_| Event::Tick)
+    }
+}
+
+/// Reads `session.json`, checking its format and version.
+pub fn read_header(dir: &Path) -> Result<SessionHeader, DriverError> {
+    let p = dir.join("session.json");
+    let text = std::fs::read_to_string(&p).map_err(|e| io_err("replay", &p, e))?;
+    let h: SessionHeader = serde_json::from_str(&text).map_err(|e| io_err("replay", &p, e))?;
+    if h.format != FORMAT || h.version != VERSION {
+        return Err(io_err(
+            "replay",
+            &p,
+            format!(
+                "format `{}` version {}: expected `{FORMAT}` version {VERSION}",
+                h.format, h.version
+            ),
+        ));
+    }
+    Ok(h)
+}
+
+/// A rig that answers from a recorded session.
+pub struct Replay {
+    dir: PathBuf,
+    pub header: SessionHeader,
+    events: RefCell<VecDeque<(usize, Event)>>,
+    /// Events consumed.
+    pub done: RefCell<usize>,
+    last_state: RefCell<Option<ArmState>>,
+}
+
+/// Commands must match the recording to this (they are computed from the same inputs).
+const COMMAND_TOLERANCE: f64 = 1e-9;
+
+impl Replay {
+    pub fn open(dir: &Path) -> Result<Self, DriverError> {
+        let header = read_header(dir)?;
+        let p = dir.join("events.jsonl");
+        let f = std::fs::File::open(&p).map_err(|e| io_err("replay", &p, e))?;
+        let mut events = VecDeque::new();
+        for (n, line) in std::io::BufReader::new(f).lines().enumerate() {
+            let line = line.map_err(|e| io_err("replay", &p, e))?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            match serde_json::from_str::<Event>(&line) {
+                Ok(e) => events.push_back((n + 1, e)),
+                // A torn last line (the recording was cut off) ends the session.
+                Err(_) if n + 1 == count_frames(&p)? => break,
+                Err(e) => return Err(io_err("replay", &p, format!("line {}: {e}", n + 1))),
+            }
+        }
+        Ok(Self {
+            dir: dir.to_owned(),
+            header,
+            events: RefCell::new(events),
+            done: RefCell::new(0),
+            last_state: RefCell::new(None),
+        })
+    }
+
+    /// Events not yet asked for.
+    pub fn remaining(&self) -> usize {
+        self.events.borrow().len()
+    }
+
+    fn err(&self, message: String) -> DriverError {
+        DriverError::Device {
+            device: format!("replay {}", self.dir.display()),
+            message,
+        }
+    }
+
+    /// The next event, which must be `want` (or an error event, returned as the error).
+    fn next(&self, want: &str) -> Result<Event, DriverError> {
+        let Some((line, e)) = self.events.borrow_mut().pop_front() else {
+            return Err(self.err(format!(
+                "the recording ends; the pipeline asked for `{want}` (it ran past the recorded session)"
+            )));
+        };
+        *self.done.borrow_mut() += 1;
+        match e {
+            Event::Error { message } => Err(self.err(format!("line {line}: recorded error: {message}"))),
+            e if e.name() == want => Ok(e),
+            e => Err(self.err(format!(
+                "line {line}: recorded `{}`, the pipeline asked for `{want}` (the run diverged from the recording)",
+                e.name()
+            ))),
+        }
+    }
+
+    fn frame(&self, name: &str) -> PathBuf {
+        self.dir.join("frames").join(name)
+    }
+
+    fn check_same(&self, what: &str, got: &[f64], recorded: &[f64]) -> Result<(), DriverError> {
+        let same = got.len() == recorded.len()
+            && got
+                .iter()
+                .zip(recorded)
+                .all(|(a, b)| (a - b).abs() <= COMMAND_TOLERANCE * (1.0 + b.abs()));
+        if same {
+            Ok(())
+        } else {
+            Err(self.err(format!(
+                "event {}: {what} {got:?} differs from the recorded {recorded:?} (the run diverged from the recording)",
+                self.done.borrow()
+            )))
+        }
+    }
+}
+
+impl Sensors for Replay {
+    fn rgbd(&mut self) -> Result<RgbdFrame, DriverError> {
+        let Event::Rgbd {
+            rgb,
+            depth,
+            intrinsics,
+        } = self.next("rgbd")?
+        else {
+            unreachable!("checked by next")
+        };
+        let p = self.frame(&rgb);
+        let img = image::open(&p)
+            .map_err(|e| io_err("replay", &p, e))?
+            .to_rgb8();
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        if (w as u32, h as u32) != (intrinsics.width, intrinsics.height) {
+            return Err(io_err(
+                "replay",
+                &p,
+                format!(
+                    "{w}x{h}, the intrinsics say {}x{}",
+                    intrinsics.width, intrinsics.height
+                ),
+            ));
+        }
+        let dp = self.frame(&depth);
+        let bytes = std::fs::read(&dp).map_err(|e| io_err("replay", &dp, e))?;
+        if bytes.len() != w * h * 4 {
+            return Err(io_err(
+                "replay",
+                &dp,
+                format!(
+                    "{} bytes, expected {} for {w}x{h} f32",
+                    bytes.len(),
+                    w * h * 4
+                ),
+            ));
+        }
+        let depth_m = bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        Ok(RgbdFrame {
+            width: w,
+            height: h,
+            rgb: img.into_raw(),
+            depth_m,
+            intrinsics,
+        })
+    }
+
+    fn eyes(&mut self) -> Result<EyeFrame, DriverError> {
+        let Event::Eyes { time_s, images } = self.next("eyes")? else {
+            unreachable!("checked by next")
+        };
+        let mut out = Vec::with_capacity(images.len());
+        for name in images {
+            let p = self.frame(&name);
+            let img = image::open(&p)
+                .map_err(|e| io_err("replay", &p, e))?
+                .to_luma8();
+            let g = Gray::from_u8(img.width() as usize, img.height() as usize, img.as_raw())
+                .map_err(|e| io_err("replay", &p, e))?;
+            out.push(g);
+        }
+        Ok(EyeFrame {
+            images: out,
+            time_s,
+        })
+    }
+
+    fn base_from_head(&mut self) -> Result<Pose, DriverError> {
+        let Event::Head { pose } = self.next("head")? else {
+            unreachable!("checked by next")
+        };
+        Ok(pose_from(&pose))
+    }
+
+    fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
+        let Event::Target { point } = self.next("target")? else {
+            unreachable!("checked by next")
+        };
+        match (point, target_base) {
+            (None, None) => Ok(()),
+            (Some(a), Some(b)) => self.check_same("calibration target", &[b.x, b.y, b.z], &a),
+            _ => Err(self.err(format!(
+                "event {}: calibration target {target_base:?} differs from the recorded {point:?}",
+                self.done.borrow()
+            ))),
+        }
+    }
+}
+
+impl ArmDriver for Replay {
+    fn dof(&self) -> usize {
+        self.header.dof
+    }
+
+    fn control_period_s(&self) -> f64 {
+        self.header.control_period_s
+    }
+
+    /// The next recorded state. `state` cannot fail, so past a divergence it repeats the
+    /// last state; the next command then reports the divergence.
+    fn state(&self) -> ArmState {
+        match self.next("state") {
+            Ok(Event::State {
+                q,
+                dq,
+                gripper_width_m,
+                gripper_speed_mps,
+                time_s,
+            }) => {
+                let s = ArmState {
+                    q,
+                    dq,
+                    gripper_width_m,
+                    gripper_speed_mps,
+                    time_s,
+                };
+                *self.last_state.borrow_mut() = Some(s.clone());
+                s
+            }
+            _ => self.last_state.borrow().clone().unwrap_or(ArmState {
+                q: vec![f64::NAN; self.header.dof],
+                dq: vec![f64::NAN; self.header.dof],
+                gripper_width_m: f64::NAN,
+                gripper_speed_mps: f64::NAN,
+                time_s: f64::NAN,
+            }),
+        }
+    }
+
+    fn command_joints(&mut self, q: &[f64], dq: &[f64]) -> Result<(), DriverError> {
+        let Event::Joints { q: rq, dq: rdq } = self.next("joints")? else {
+            unreachable!("checked by next")
+        };
+        self.check_same("joint set-point", q, &rq)?;
+        self.check_same("joint velocity", dq, &rdq)
+    }
+
+    fn command_gripper(&mut self, cmd: GripperCommand) -> Result<(), DriverError> {
+        let Event::Gripper { command } = self.next("gripper")? else {
+            unreachable!("checked by next")
+        };
+        let got = GripperEvent::from(cmd);
+        if got == command {
+            Ok(())
+        } else {
+            Err(self.err(format!(
+                "event {}: gripper command {got:?} differs from the recorded {command:?}",
+                self.done.borrow()
+            )))
+        }
+    }
+
+    fn tick(&mut self) -> Result<(), DriverError> {
+        self.next("tick").map(|_| ())
+    }
+}

@@ -1,0 +1,105 @@
+//! Recording and replay: a session recorded from the simulated rig, replayed with no
+//! simulator, gives the same gaze point and grasp as the live run.
+
+mod common;
+
+use common::{fails_with, gazegrasp, tmp};
+use serde_json::Value;
+
+fn json(path: &std::path::Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("readable")).expect("json")
+}
+
+#[test]
+fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
+    let d = tmp("session", "replay");
+    let rec = d.join("rec");
+    let (code, out, err) = gazegrasp(&[
+        "record",
+        "--out",
+        rec.to_str().unwrap(),
+        "--object",
+        "mouse",
+        "--seed",
+        "2",
+    ]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    let header = json(&rec.join("session.json"));
+    assert_eq!(header["format"], "gazegrasp-session");
+    let live = json(&rec.join("pick.json"));
+    assert!(live["gaze_point_base"].is_array(), "{live}");
+    assert!(live["rect"].is_array(), "{live}");
+
+    let report = d.join("replay.json");
+    let (code, out, err) = gazegrasp(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--json",
+        report.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    let r = json(&report);
+    // Compared here field by field, not only through the command's own verdict.
+    for k in ["gaze_point_base", "gaze_direction_base", "rect", "grasp"] {
+        assert_eq!(r["pick"][k], live[k], "{k}");
+    }
+    assert_eq!(r["matches_recording"], true);
+    assert_eq!(r["events_left"], 0, "the replay used the whole recording");
+
+    // Recording into a folder that holds a session is refused; nothing is lost.
+    fails_with(
+        &[
+            "record",
+            "--out",
+            rec.to_str().unwrap(),
+            "--object",
+            "mouse",
+        ],
+        &["events.jsonl", "already recorded"],
+    );
+    assert_eq!(json(&rec.join("pick.json")), live);
+
+    // A recording whose head pose was moved no longer matches: the replay notices.
+    let events = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
+    let mut moved = false;
+    let edited: Vec<String> = events
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            if !moved && v["event"] == "head" {
+                let x = v["pose"][0].as_f64().unwrap();
+                v["pose"][0] = Value::from(x + 0.05);
+                moved = true;
+            }
+            v.to_string()
+        })
+        .collect();
+    assert!(moved);
+    std::fs::write(rec.join("events.jsonl"), edited.join("\n") + "\n").unwrap();
+    let (code, out, err) = gazegrasp(&[
+        "replay",
+        rec.to_str().unwrap(),
+        "--json",
+        report.to_str().unwrap(),
+    ]);
+    assert!(!err.contains("panicked"), "{err}");
+    if code == 0 {
+        assert_eq!(json(&report)["matches_recording"], false, "{out}");
+    } else {
+        assert!(err.contains("diverged") || err.contains("differs"), "{err}");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn replay_of_a_folder_without_a_session_names_the_file() {
+    let d = tmp("session", "empty");
+    fails_with(&["replay", d.to_str().unwrap()], &["session.json"]);
+    std::fs::write(
+        d.join("session.json"),
+        r#"{"format":"other","version":1,"dof":7,"control_period_s":0.01}"#,
+    )
+    .unwrap();
+    fails_with(&["replay", d.to_str().unwrap()], &["format `other`"]);
+    let _ = std::fs::remove_dir_all(&d);
+}
