@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::Intrinsics;
 use crate::grasp::crop::CropSpec;
-use crate::grasp::decode::{gaussian_blur, grasp_at, DecodeConfig, MapSet};
+use crate::grasp::decode::{blur_at, gaussian_blur, grasp_at, DecodeConfig, MapSet};
 use crate::grasp::rect::GraspRect;
 use crate::math::Pose;
 use crate::rng::Rng;
@@ -33,6 +33,19 @@ pub struct FusionConfig {
     pub min_sigma_px: f64,
     /// Smoothing, threshold and jaw of the grasp read at the chosen pixel.
     pub decode: DecodeConfig,
+    /// Below this length of the predicted (cos 2θ, sin 2θ) vector the network has no
+    /// angle to give (it predicts the mean of conflicting labels); the grasp then closes
+    /// across the gazed surface's narrow axis near the grasp centre, from depth and colour.
+    /// 0 always takes the network's angle.
+    pub min_angle_confidence: f32,
+    /// Radius (pixels) of the surface patch whose shape gives that angle, and the opening
+    /// it asks for.
+    pub shape_radius_px: f64,
+    /// Clearance added on each side to the surface's extent across the closing direction
+    /// when the opening comes from the shape (metres).
+    pub shape_clearance_m: f64,
+    /// The gripper's largest opening (metres): a shape opening is capped there.
+    pub max_opening_m: f64,
 }
 
 impl Default for FusionConfig {
@@ -43,6 +56,10 @@ impl Default for FusionConfig {
             colour_step: 90,
             min_sigma_px: 4.0,
             decode: DecodeConfig::default(),
+            min_angle_confidence: 0.3,
+            shape_radius_px: 90.0,
+            shape_clearance_m: 0.01,
+            max_opening_m: 0.08,
         }
     }
 }
@@ -245,6 +262,16 @@ pub fn attention_at(gaze: &GazeInImage, u: f64, v: f64, cfg: &FusionConfig) -> f
     (-((u - gaze.u).powi(2) + (v - gaze.v).powi(2)) / (2.0 * s * s)).exp()
 }
 
+/// Where the chosen grasp's angle and opening came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AngleSource {
+    /// GraspFormer's angle and width maps.
+    Model,
+    /// The gazed surface's shape (the network's angle was below `min_angle_confidence`).
+    Shape,
+}
+
 /// The chosen grasp, in image pixels, and why it won.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Choice {
@@ -252,6 +279,109 @@ pub struct Choice {
     pub quality: f32,
     pub attention: f64,
     pub score: f64,
+    /// Length of the predicted (cos 2θ, sin 2θ) at the grasp, in [0, ~1].
+    pub angle_confidence: f32,
+    pub angle_source: AngleSource,
+}
+
+/// The region's span along the line through `(u, v)` in direction `angle`: the offsets
+/// (pixels, signed along the direction) of its first and last pixels, walking out up to
+/// `max_px` each way and bridging holes (missing depth) of up to `gap_px`. `None` if
+/// `(u, v)` itself is not near the region.
+pub fn span_along(
+    region: &[bool],
+    width: usize,
+    height: usize,
+    (u, v): (f64, f64),
+    angle: f64,
+    max_px: f64,
+    gap_px: f64,
+) -> Option<(f64, f64)> {
+    let (dy, dx) = angle.sin_cos();
+    let inside = |t: f64| {
+        let (x, y) = ((u + t * dx).round(), (v + t * dy).round());
+        x >= 0.0
+            && y >= 0.0
+            && (x as usize) < width
+            && (y as usize) < height
+            && region[y as usize * width + x as usize]
+    };
+    let step = 0.5;
+    // Start from the region pixel nearest the centre on the line.
+    let start = (0..=(2.0 * gap_px / step) as usize)
+        .flat_map(|k| [k as f64 * step, -(k as f64) * step])
+        .find(|&t| inside(t))?;
+    let walk = |sign: f64| {
+        let (mut t, mut last, mut gap) = (start, start, 0.0);
+        while (t - start).abs() < max_px {
+            t += sign * step;
+            if inside(t) {
+                last = t;
+                gap = 0.0;
+            } else {
+                gap += step;
+                if gap > gap_px {
+                    break;
+                }
+            }
+        }
+        last
+    };
+    Some((walk(-1.0), walk(1.0)))
+}
+
+/// The narrow axis of the region's pixels within `radius_px` of `(u, v)`: its direction
+/// (radians, image frame) and the region's extent along it (pixels, from the second
+/// moment, exact for a band of uniform width). `None` with too few pixels.
+pub fn narrow_axis(
+    region: &[bool],
+    width: usize,
+    height: usize,
+    u: f64,
+    v: f64,
+    radius_px: f64,
+) -> Option<(f64, f64)> {
+    let r = radius_px.ceil() as isize;
+    let (cu, cv) = (u.round() as isize, v.round() as isize);
+    let (mut n, mut su, mut sv) = (0f64, 0f64, 0f64);
+    let mut pts = Vec::new();
+    for dv in -r..=r {
+        for du in -r..=r {
+            let (x, y) = (cu + du, cv + dv);
+            if x < 0 || y < 0 || x >= width as isize || y >= height as isize {
+                continue;
+            }
+            if ((du * du + dv * dv) as f64) > radius_px * radius_px {
+                continue;
+            }
+            if region[y as usize * width + x as usize] {
+                n += 1.0;
+                su += x as f64;
+                sv += y as f64;
+                pts.push((x as f64, y as f64));
+            }
+        }
+    }
+    if n < 20.0 {
+        return None;
+    }
+    let (mu, mv) = (su / n, sv / n);
+    let (mut cuu, mut cvv, mut cuv) = (0f64, 0f64, 0f64);
+    for (x, y) in pts {
+        cuu += (x - mu) * (x - mu);
+        cvv += (y - mv) * (y - mv);
+        cuv += (x - mu) * (y - mv);
+    }
+    let (cuu, cvv, cuv) = (cuu / n, cvv / n, cuv / n);
+    // The major axis is at 0.5 atan2(2 cuv, cuu - cvv); the narrow one across it.
+    let major = 0.5 * (2.0 * cuv).atan2(cuu - cvv);
+    let tr = cuu + cvv;
+    let det = cuu * cvv - cuv * cuv;
+    let lmin = (tr / 2.0 - ((tr * tr / 4.0 - det).max(0.0)).sqrt()).max(0.0);
+    Some((
+        crate::grasp::rect::wrap_half_turn(major + std::f64::consts::FRAC_PI_2),
+        (12.0 * lmin).sqrt(),
+    ))
 }
 
 /// The best grasp of a crop's maps on the gazed surface: arg max of smoothed quality times
@@ -293,13 +423,67 @@ pub fn choose(
     let Some((score, i, attention)) = best else {
         return Err(FusionError::NoGrasp { best: best_q });
     };
-    let rect = grasp_at(maps, i % mw, i / mw, &cfg.decode);
-    Ok(Choice {
-        rect: spec.rect_to_source(&rect),
+    let (x, y) = (i % mw, i / mw);
+    let rect = spec.rect_to_source(&grasp_at(maps, x, y, &cfg.decode));
+    let sigma = cfg.decode.angle_sigma_px;
+    let confidence =
+        blur_at(&maps.cos2, mh, mw, sigma, x, y).hypot(blur_at(&maps.sin2, mh, mw, sigma, x, y));
+    let mut choice = Choice {
+        rect,
         quality: q[i],
         attention,
         score,
-    })
+        angle_confidence: confidence,
+        angle_source: AngleSource::Model,
+    };
+    if confidence < cfg.min_angle_confidence {
+        let axis = narrow_axis(
+            region,
+            view.width,
+            view.height,
+            rect.x,
+            rect.y,
+            cfg.shape_radius_px,
+        );
+        if let Some((angle, _)) = axis {
+            // Metres to pixels at the surface's depth under the grasp.
+            let (ui, vi) = (rect.x.round() as usize, rect.y.round() as usize);
+            let d = view.depth_m[vi.min(view.height - 1) * view.width + ui.min(view.width - 1)];
+            let px_per_m = if d > 0.0 {
+                view.intrinsics.fx / d as f64
+            } else {
+                // No depth under the centre: the median depth of the crop's centre row.
+                view.intrinsics.fx / 0.4
+            };
+            let max_px = cfg.max_opening_m * px_per_m;
+            let span = span_along(
+                region,
+                view.width,
+                view.height,
+                (rect.x, rect.y),
+                angle,
+                max_px,
+                3.0,
+            );
+            if let Some((lo, hi)) = span {
+                // Centre the fingers on the surface's chord along the closing line, and
+                // open to its length plus clearance, within the gripper's stroke.
+                let mid = 0.5 * (lo + hi);
+                let (sy, sx) = angle.sin_cos();
+                let chord = hi - lo + 1.0;
+                let opening = (chord + 2.0 * cfg.shape_clearance_m * px_per_m).min(max_px);
+                choice.rect = GraspRect::new(
+                    rect.x + mid * sx,
+                    rect.y + mid * sy,
+                    angle,
+                    opening.max(chord),
+                    opening * cfg.decode.jaw_ratio,
+                );
+                choice.angle_source = AngleSource::Shape;
+            }
+        }
+    }
+    Ok(choice)
 }
 
 /// A top-down grasp in the robot base: the surface point under the grasp centre, the
@@ -506,5 +690,75 @@ mod tests {
             choose(&none, &spec, &region, &view, &gaze, &cfg),
             Err(FusionError::NoGrasp { .. })
         ));
+    }
+
+    #[test]
+    fn an_uncertain_angle_closes_across_the_gazed_surface() {
+        // The 6x4 cm box of `scene`: long along x, so the fingers close along y.
+        let (k, depth, rgb) = scene();
+        let view = view(&k, &depth, &rgb);
+        let cfg = FusionConfig::default();
+        let plane = support_plane(&view, cfg.plane_tolerance_m, 1).unwrap();
+        let gaze = GazeInImage {
+            u: k.cx,
+            v: k.cy,
+            sigma_px: 8.0,
+        };
+        let region = surface_region(&view, &plane, &gaze, 30.0, &cfg).unwrap();
+        let (angle, extent) =
+            narrow_axis(&region, view.width, view.height, k.cx, k.cy, 200.0).unwrap();
+        assert!(
+            crate::grasp::rect::angle_between_lines(angle, std::f64::consts::FRAC_PI_2) < 0.02,
+            "{angle}"
+        );
+        // 4 cm at 0.45 m.
+        let want = 0.04 * k.fy / 0.45;
+        assert!((extent - want).abs() < 0.05 * want, "{extent} vs {want}");
+
+        let spec = CropSpec::centred(k.cx.round(), k.cy.round(), 64);
+        let n = 64;
+        let mut m = MapSet {
+            h: n,
+            w: n,
+            quality: vec![0.0; n * n],
+            // A confident angle along y ... (cos 2θ = -1 at θ = 90°)
+            cos2: vec![-0.9; n * n],
+            sin2: vec![0.0; n * n],
+            width: vec![0.2; n * n],
+        };
+        for dy in 0..3 {
+            for dx in 0..3 {
+                m.quality[(31 + dy) * n + 31 + dx] = 0.9;
+            }
+        }
+        let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+        assert_eq!(c.angle_source, AngleSource::Model);
+        // ... is kept; along x (wrong for this box, but confident) is kept too.
+        m.cos2 = vec![0.9; n * n];
+        let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+        assert_eq!(c.angle_source, AngleSource::Model);
+        assert!(c.rect.angle_rad.abs() < 0.01);
+        // No angle (the mean of conflicting labels): the shape decides, with clearance.
+        m.cos2 = vec![0.05; n * n];
+        let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+        assert_eq!(c.angle_source, AngleSource::Shape);
+        assert!(
+            crate::grasp::rect::angle_between_lines(c.rect.angle_rad, std::f64::consts::FRAC_PI_2)
+                < 0.05,
+            "{}",
+            c.rect.angle_rad
+        );
+        let opening_m = c.rect.width_px * 0.45 / k.fx;
+        assert!((0.05..0.07).contains(&opening_m), "{opening_m}");
+        // An off-centre grasp point: the fingers are centred on the box's chord.
+        m.quality = vec![0.0; n * n];
+        for dy in 0..3 {
+            for dx in 0..3 {
+                m.quality[(41 + dy) * n + 31 + dx] = 0.9;
+            }
+        }
+        let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+        assert_eq!(c.angle_source, AngleSource::Shape);
+        assert!((c.rect.y - k.cy).abs() < 2.0, "{} vs {}", c.rect.y, k.cy);
     }
 }

@@ -23,8 +23,8 @@ use crate::eye::tracker::{
     TrackerCalib,
 };
 use crate::fusion::{
-    choose, grasp_in_base, support_plane, surface_region, Choice, FusionConfig, FusionError,
-    GazeInImage, GraspInBase, RgbdView,
+    choose, grasp_in_base, support_plane, surface_region, AngleSource, Choice, FusionConfig,
+    FusionError, GazeInImage, GraspInBase, RgbdView,
 };
 use crate::grasp::crop::{input, CropSpec};
 use crate::grasp::data::Sample;
@@ -233,6 +233,12 @@ pub struct PickLog {
     /// Chosen grasp rectangle in the grasp view (x, y, angle rad, width px, jaw px).
     pub rect: Option<[f64; 5]>,
     pub quality: Option<f32>,
+    /// Whether the grasp's angle and opening came from the network or, where its angle
+    /// was uncertain, from the gazed surface's shape; and that certainty.
+    #[serde(default)]
+    pub angle_source: Option<AngleSource>,
+    #[serde(default)]
+    pub angle_confidence: Option<f32>,
     pub grasp: Option<GraspInBase>,
     pub latency: Latency,
 }
@@ -500,13 +506,21 @@ impl<'m> Pipeline<'m> {
         let fc = &self.cfg.fusion;
         let plane = support_plane(&view, fc.plane_tolerance_m, 7).ok_or(FusionError::NoPlane)?;
         let region = surface_region(&view, &plane, &gaze, (3.0 * sigma_px).max(12.0), fc)?;
-        let Choice { rect, quality, .. } = choose(&set, &spec, &region, &view, &gaze, fc)?;
+        let Choice {
+            rect,
+            quality,
+            angle_confidence,
+            angle_source,
+            ..
+        } = choose(&set, &spec, &region, &view, &gaze, fc)?;
         let grasp = grasp_in_base(&rect, &view, &plane, &base_from_camera)?;
         let detection = d.elapsed().as_secs_f64() * 1e3;
         observer.maps(&set, &spec, &gaze);
         observer.grasp(&rect, &grasp);
         log.rect = Some([rect.x, rect.y, rect.angle_rad, rect.width_px, rect.jaw_px]);
         log.quality = Some(quality);
+        log.angle_source = Some(angle_source);
+        log.angle_confidence = Some(angle_confidence);
         log.grasp = Some(grasp);
         let gaze_estimation = eye_ms + intersect_ms;
         let image_acquisition = eye_acq_ms + rgbd_ms;
