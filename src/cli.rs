@@ -101,6 +101,10 @@ enum Command {
         scene: Option<PathBuf>,
         #[arg(long, default_value = DEFAULT_MODEL)]
         model: PathBuf,
+        /// Record from the rig this rig file describes (simulated or real devices)
+        /// instead of the simulated rig on --scene.
+        #[arg(long)]
+        rig: Option<PathBuf>,
     },
     /// Feeds a recorded session back through the pipeline (calibration, then the pick)
     /// with no simulator or hardware, and reports the gaze point and grasp, and whether
@@ -109,6 +113,25 @@ enum Command {
         dir: PathBuf,
         #[arg(long, default_value = DEFAULT_MODEL)]
         model: PathBuf,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// One gaze-guided pick on the rig a rig file describes (`gazegrasp::hw::rig`): the
+    /// simulated rig (OBJECT among distractors), a recorded session, or real devices (a
+    /// Franka, the RealSense, V4L2 eye cameras); the same pipeline code on each. Prints
+    /// the pipeline's log; --record DIR records the session (sim and hardware).
+    Pick {
+        #[arg(long)]
+        rig: PathBuf,
+        #[arg(long, default_value = DEFAULT_MODEL)]
+        model: PathBuf,
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// The simulated rig's target object.
+        #[arg(long, default_value = "mouse")]
+        object: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -341,12 +364,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             rrd,
         } => {
             let rrd = rrd.unwrap_or_else(|| out.join("demo.rrd"));
-            let scene = Scene::from_str(
-                crate::scene::PAPER_TABLE1,
-                Path::new("scenes/paper-table1.toml"),
-                None,
-            )
-            .context("loading the embedded scene")?;
+            let scene = embedded_scene()?;
             let opts = StudyOptions {
                 trials_per_object: 1,
                 seed,
@@ -375,11 +393,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             }
             let scene = match scene {
                 Some(p) => Scene::load(&p, None)?,
-                None => Scene::from_str(
-                    crate::scene::PAPER_TABLE1,
-                    Path::new("scenes/paper-table1.toml"),
-                    None,
-                )?,
+                None => embedded_scene()?,
             };
             let latency_configs: Vec<String> = latency_configs
                 .into_iter()
@@ -414,27 +428,39 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             seed,
             scene,
             model,
+            rig: Some(rig),
+        } => {
+            if scene.is_some() {
+                bail!("--scene and --rig: the rig file says which rig to record");
+            }
+            if out.join("events.jsonl").exists() {
+                bail!(
+                    "{}: a session is already recorded here; choose another folder",
+                    out.join("events.jsonl").display()
+                );
+            }
+            let pick = pick_on_rig(&rig, &model, Some(out.clone()), object, seed)?;
+            crate::io::write_json(&out.join("pick.json"), &pick)?;
+            println!(
+                "recorded {}; gaze point {:?}",
+                out.display(),
+                pick.gaze_point_base
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Record {
+            out,
+            object,
+            seed,
+            scene,
+            model,
+            rig: None,
         } => {
             let scene = match scene {
                 Some(p) => Scene::load(&p, None)?,
-                None => Scene::from_str(
-                    crate::scene::PAPER_TABLE1,
-                    Path::new("scenes/paper-table1.toml"),
-                    None,
-                )?,
+                None => embedded_scene()?,
             };
-            let opts = StudyOptions {
-                trials_per_object: 1,
-                seed,
-                only: vec![object],
-                latency_configs: Vec::new(),
-                ..StudyOptions::default()
-            };
-            let mut ctx = StudyContext::new(scene, opts, &model)?;
-            let spec = crate::eval::study::trials(&ctx.scene, &ctx.opts)?[0].clone();
-            ctx.record = Some(out.clone());
-            let row = ctx.run(&spec)?;
-            let pick = ctx.last_pick.take().unwrap_or_default();
+            let (row, pick) = sim_pick(scene, object, seed, &model, Some(out.clone()))?;
             crate::io::write_json(&out.join("pick.json"), &pick)?;
             crate::io::write_json(&out.join("trial.json"), &row)?;
             println!(
@@ -462,6 +488,22 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             );
             if let Some(j) = json {
                 crate::io::write_json(&j, &report)?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Pick {
+            rig,
+            model,
+            record,
+            object,
+            seed,
+            json,
+        } => {
+            check_output(json.as_deref())?;
+            let pick = pick_on_rig(&rig, &model, record, object, seed)?;
+            println!("{}", serde_json::to_string_pretty(&pick)?);
+            if let Some(j) = json {
+                crate::io::write_json(&j, &pick)?;
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -878,6 +920,136 @@ fn study(
     }
     eprintln!("wrote {}", out.display());
     Ok(ExitCode::SUCCESS)
+}
+
+/// The embedded `scenes/paper-table1.toml`.
+fn embedded_scene() -> Result<Scene> {
+    Scene::from_str(
+        crate::scene::PAPER_TABLE1,
+        Path::new("scenes/paper-table1.toml"),
+        None,
+    )
+    .context("loading the embedded scene")
+}
+
+/// One trial of `object` on the simulated rig (calibration first), optionally recorded.
+fn sim_pick(
+    scene: Scene,
+    object: String,
+    seed: u64,
+    model: &Path,
+    record: Option<PathBuf>,
+) -> Result<(crate::eval::study::TrialRow, crate::pipeline::PickLog)> {
+    let opts = StudyOptions {
+        trials_per_object: 1,
+        seed,
+        only: vec![object],
+        latency_configs: Vec::new(),
+        ..StudyOptions::default()
+    };
+    let mut ctx = StudyContext::new(scene, opts, model)?;
+    let spec = crate::eval::study::trials(&ctx.scene, &ctx.opts)?[0].clone();
+    ctx.record = record;
+    let row = ctx.run(&spec)?;
+    let pick = ctx.last_pick.take().unwrap_or_default();
+    Ok((row, pick))
+}
+
+/// One pick (after calibration) on the rig a rig file describes, optionally recorded.
+fn pick_on_rig(
+    rig: &Path,
+    model: &Path,
+    record: Option<PathBuf>,
+    object: String,
+    seed: u64,
+) -> Result<crate::pipeline::PickLog> {
+    let (_, plan) = crate::hw::rig::RigFile::load(rig)?;
+    Ok(match plan {
+        crate::hw::rig::RigPlan::Sim => {
+            let (row, pick) = sim_pick(embedded_scene()?, object, seed, model, record)?;
+            println!("{}: {}", row.object, row.outcome());
+            pick
+        }
+        crate::hw::rig::RigPlan::Replay { dir } => {
+            if record.is_some() {
+                bail!("--record: a replayed session is already a recording");
+            }
+            let r = replay_session(&dir, model)?;
+            println!("replayed {}: {}", dir.display(), r.result);
+            r.pick
+        }
+        crate::hw::rig::RigPlan::Hardware(plan) => hardware_pick(&plan, model, record)?,
+    })
+}
+
+/// Calibration and one pick on real devices.
+#[cfg(all(feature = "franka", feature = "realsense", feature = "v4l"))]
+fn hardware_pick(
+    plan: &crate::hw::rig::HardwarePlan,
+    model_path: &Path,
+    record: Option<PathBuf>,
+) -> Result<crate::pipeline::PickLog> {
+    use crate::hw::{franka::FrankaArm, realsense::RealSense, v4l::V4lEyes, DeviceRig};
+    let Some(tcp_from_camera) = plan.tcp_from_camera else {
+        bail!("[calibration] tcp_from_camera: real devices need the hand-eye calibration");
+    };
+    let tracker = match &plan.head_rig {
+        Some(p) => crate::render::rig::Rig::load(p)?.tracker_calib(),
+        None => crate::render::rig::Rig::default_rig()?.tracker_calib(),
+    };
+    let model = crate::grasp::GraspFormer::load(model_path, &candle_core::Device::Cpu)?;
+    let rig = DeviceRig {
+        arm: FrankaArm::connect(plan.arm.clone())?,
+        rgbd: Box::new(RealSense::open(plan.rgbd.serial.as_deref())?),
+        eyes: Box::new(V4lEyes::open(
+            &plan.eyes.devices,
+            plan.eyes.width,
+            plan.eyes.height,
+            plan.eyes.exposure,
+        )?),
+        base_from_head: plan.base_from_head,
+        target_settle_s: 1.5,
+    };
+    let mut p = crate::pipeline::Pipeline {
+        cfg: crate::pipeline::PipelineConfig::default(),
+        calib: crate::pipeline::Calibration {
+            tracker,
+            tcp_from_camera,
+        },
+        model: &model,
+        chain: crate::robot::kinematics::Chain::panda_arm(&RobotModel::panda())?,
+        device: candle_core::Device::Cpu,
+    };
+    let mut log = crate::pipeline::PickLog::default();
+    let mut none = crate::pipeline::NoObserver;
+    match record {
+        Some(dir) => {
+            let meta = serde_json::json!({
+                "tcp_from_camera": crate::session::pose7(&tcp_from_camera),
+                "rig": if plan.head_rig.is_some() { "file" } else { "default" },
+            });
+            let mut rec = crate::session::Recorder::create(rig, &dir, meta, false)?;
+            p.calibrate(&mut rec)?;
+            let r = p.pick(&mut rec, &mut log, &mut none);
+            rec.flush()?;
+            r?;
+        }
+        None => {
+            let mut rig = rig;
+            p.calibrate(&mut rig)?;
+            p.pick(&mut rig, &mut log, &mut none)?;
+        }
+    }
+    Ok(log)
+}
+
+#[cfg(not(all(feature = "franka", feature = "realsense", feature = "v4l")))]
+fn hardware_pick(
+    _: &crate::hw::rig::HardwarePlan,
+    _: &Path,
+    _: Option<PathBuf>,
+) -> Result<crate::pipeline::PickLog> {
+    bail!("real devices need a build with the features franka, realsense and v4l (see README)")
 }
 
 /// What `gazegrasp replay` reports.

@@ -24,6 +24,10 @@ fn perception_and_control_code_do_not_depend_on_the_simulator_or_evaluation() {
     sources(Path::new("src/eye"), &mut files);
     sources(Path::new("src/grasp"), &mut files);
     sources(Path::new("src/hw"), &mut files);
+    files.push((
+        "src/session.rs".into(),
+        std::fs::read_to_string("src/session.rs").expect("read"),
+    ));
     for f in ["src/fusion.rs", "src/pipeline.rs"] {
         files.push((f.into(), std::fs::read_to_string(f).expect("read")));
     }

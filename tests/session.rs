@@ -46,6 +46,23 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     assert_eq!(r["matches_recording"], true);
     assert_eq!(r["events_left"], 0, "the replay used the whole recording");
 
+    // The same through a rig file whose devices all replay.
+    let rig = d.join("replay.toml");
+    let text = include_str!("../assets/rig/replay-example.toml")
+        .replace("runs/session", rec.to_str().unwrap());
+    std::fs::write(&rig, text).unwrap();
+    let picked = d.join("picked.json");
+    let (code, out, err) = gazegrasp(&[
+        "pick",
+        "--rig",
+        rig.to_str().unwrap(),
+        "--json",
+        picked.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    assert_eq!(json(&picked)["gaze_point_base"], live["gaze_point_base"]);
+    assert_eq!(json(&picked)["rect"], live["rect"]);
+
     // Recording into a folder that holds a session is refused; nothing is lost.
     fails_with(
         &[
@@ -88,6 +105,19 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     } else {
         assert!(err.contains("diverged") || err.contains("differs"), "{err}");
     }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_hardware_rig_in_a_build_without_its_drivers_names_the_feature() {
+    fails_with(
+        &["pick", "--rig", "assets/rig/lab-example.toml"],
+        &["assets/rig/lab-example.toml", "cargo feature `realsense`"],
+    );
+    let d = tmp("session", "badrig");
+    let f = d.join("r.toml");
+    std::fs::write(&f, "[arm]\ndriver = \"sim\"\n").unwrap();
+    fails_with(&["pick", "--rig", f.to_str().unwrap()], &["r.toml", "rgbd"]);
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -1,0 +1,208 @@
+//! Near-eye (and scene) cameras over V4L2/UVC, through the `v4l` crate (feature `v4l`).
+//!
+//! Each camera is opened by its device path, asked for the configured size in 8-bit grey
+//! (`GREY`; `YUYV` is accepted and its luma taken; `MJPG` is decoded), switched to manual
+//! exposure when the rig file gives one, and streamed through memory-mapped buffers. One
+//! [`EyeFrame`] is one frame of each camera, read in turn; its time is the first camera's
+//! driver timestamp.
+//!
+//! Untested here: no V4L2 device exists on the build machines (CI compiles this module).
+
+use super::EyeCameras;
+use crate::eye::image::Gray;
+use crate::pipeline::EyeFrame;
+use crate::robot::driver::DriverError;
+use v4l::buffer::Type;
+use v4l::io::traits::CaptureStream;
+use v4l::prelude::*;
+use v4l::video::Capture;
+use v4l::{Control, Format, FourCC};
+
+/// V4L2 control ids (linux/v4l2-controls.h): camera class base + 1 and + 2.
+const CID_EXPOSURE_AUTO: u32 = 0x009a_0901;
+const CID_EXPOSURE_ABSOLUTE: u32 = 0x009a_0902;
+/// `V4L2_EXPOSURE_MANUAL`.
+const EXPOSURE_MANUAL: i64 = 1;
+
+struct Camera {
+    path: String,
+    stream: MmapStream<'static>,
+    format: Format,
+}
+
+/// Four V4L2 cameras, eye 0 camera 0 first.
+pub struct V4lEyes {
+    cameras: Vec<Camera>,
+}
+
+fn dev_err(path: &str, what: &str, e: impl std::fmt::Display) -> DriverError {
+    DriverError::Device {
+        device: format!("eye camera {path}"),
+        message: format!("{what}: {e}"),
+    }
+}
+
+impl V4lEyes {
+    /// Opens the cameras; an absent device is an error naming its path.
+    pub fn open(
+        paths: &[String],
+        width: u32,
+        height: u32,
+        exposure: Option<i64>,
+    ) -> Result<Self, DriverError> {
+        let mut cameras = Vec::new();
+        for path in paths {
+            let dev = Device::with_path(path).map_err(|e| dev_err(path, "cannot open", e))?;
+            let mut format = dev
+                .format()
+                .map_err(|e| dev_err(path, "reading the format", e))?;
+            let mut got = None;
+            for code in [b"GREY", b"YUYV", b"MJPG"] {
+                format.width = width;
+                format.height = height;
+                format.fourcc = FourCC::new(code);
+                match dev.set_format(&format) {
+                    Ok(f) if f.fourcc == FourCC::new(code) => {
+                        got = Some(f);
+                        break;
+                    }
+                    _ => continue,
+                }
+            }
+            let Some(format) = got else {
+                return Err(dev_err(
+                    path,
+                    "format",
+                    format!("offers none of GREY, YUYV or MJPG at {width}x{height}"),
+                ));
+            };
+            if (format.width, format.height) != (width, height) {
+                return Err(dev_err(
+                    path,
+                    "format",
+                    format!(
+                        "gives {}x{}, the rig file asks for {width}x{height}",
+                        format.width, format.height
+                    ),
+                ));
+            }
+            if let Some(e) = exposure {
+                dev.set_control(Control {
+                    id: CID_EXPOSURE_AUTO,
+                    value: v4l::control::Value::Integer(EXPOSURE_MANUAL),
+                })
+                .and_then(|_| {
+                    dev.set_control(Control {
+                        id: CID_EXPOSURE_ABSOLUTE,
+                        value: v4l::control::Value::Integer(e),
+                    })
+                })
+                .map_err(|err| dev_err(path, &format!("setting exposure {e}"), err))?;
+            }
+            let stream = MmapStream::with_buffers(&dev, Type::VideoCapture, 4)
+                .map_err(|e| dev_err(path, "starting the stream", e))?;
+            cameras.push(Camera {
+                path: path.clone(),
+                stream,
+                format,
+            });
+        }
+        Ok(Self { cameras })
+    }
+}
+
+/// One frame's bytes as grey in [0, 1].
+fn to_gray(format: &Format, bytes: &[u8], path: &str) -> Result<Gray, DriverError> {
+    let luma = to_luma(format, bytes, path)?;
+    Gray::from_u8(format.width as usize, format.height as usize, &luma)
+        .map_err(|e| dev_err(path, "frame", e))
+}
+
+/// One frame's bytes as 8-bit luma, row-major without padding.
+fn to_luma(format: &Format, bytes: &[u8], path: &str) -> Result<Vec<u8>, DriverError> {
+    let (w, h) = (format.width as usize, format.height as usize);
+    let stride = (format.stride as usize).max(1);
+    let luma: Vec<u8> = if format.fourcc == FourCC::new(b"GREY") {
+        let stride = stride.max(w);
+        if bytes.len() < stride * (h - 1) + w {
+            return Err(dev_err(
+                path,
+                "frame",
+                format!("{} bytes for {w}x{h}", bytes.len()),
+            ));
+        }
+        (0..h)
+            .flat_map(|y| bytes[y * stride..y * stride + w].iter().copied())
+            .collect()
+    } else if format.fourcc == FourCC::new(b"YUYV") {
+        let stride = stride.max(2 * w);
+        if bytes.len() < stride * (h - 1) + 2 * w {
+            return Err(dev_err(
+                path,
+                "frame",
+                format!("{} bytes for {w}x{h}", bytes.len()),
+            ));
+        }
+        (0..h)
+            .flat_map(|y| (0..w).map(move |x| (y, x)))
+            .map(|(y, x)| bytes[y * stride + 2 * x])
+            .collect()
+    } else {
+        let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
+            .map_err(|e| dev_err(path, "decoding MJPG", e))?
+            .to_luma8();
+        if (img.width() as usize, img.height() as usize) != (w, h) {
+            return Err(dev_err(path, "frame", "MJPG of another size"));
+        }
+        img.into_raw()
+    };
+    Ok(luma)
+}
+
+impl EyeCameras for V4lEyes {
+    fn frame(&mut self) -> Result<EyeFrame, DriverError> {
+        let mut images = Vec::with_capacity(self.cameras.len());
+        let mut time_s = None;
+        for c in &mut self.cameras {
+            let (bytes, meta) = c
+                .stream
+                .next()
+                .map_err(|e| dev_err(&c.path, "reading a frame", e))?;
+            let used = (meta.bytesused as usize).min(bytes.len());
+            time_s.get_or_insert(meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6);
+            images.push(to_gray(&c.format, &bytes[..used], &c.path)?);
+        }
+        Ok(EyeFrame {
+            images,
+            time_s: time_s.unwrap_or(0.0),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_in_every_format_become_grey() {
+        let mut f = Format::new(4, 2, FourCC::new(b"GREY"));
+        f.stride = 6;
+        let grey = [0, 51, 102, 255, 9, 9, 10, 20, 30, 40, 9, 9];
+        let g = to_luma(&f, &grey, "/dev/x").unwrap();
+        assert_eq!(g, [0, 51, 102, 255, 10, 20, 30, 40]);
+        f.fourcc = FourCC::new(b"YUYV");
+        f.stride = 8;
+        let yuyv = [255, 1, 0, 2, 51, 3, 0, 4, 0, 5, 0, 6, 0, 7, 102, 8];
+        let g = to_luma(&f, &yuyv, "/dev/x").unwrap();
+        assert_eq!(g, [255, 0, 51, 0, 0, 0, 0, 102]);
+        let e = to_luma(&f, &yuyv[..5], "/dev/x").unwrap_err().to_string();
+        assert!(e.contains("/dev/x") && e.contains("5 bytes"), "{e}");
+        assert!(
+            V4lEyes::open(&["/dev/does-not-exist".into()], 400, 400, None)
+                .err()
+                .unwrap()
+                .to_string()
+                .contains("/dev/does-not-exist")
+        );
+    }
+}
