@@ -460,7 +460,11 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 Some(p) => Scene::load(&p, None)?,
                 None => embedded_scene()?,
             };
-            let (row, pick) = sim_pick(scene, object, seed, &model, Some(out.clone()))?;
+            let setup = SimRigSetup {
+                record: Some(out.clone()),
+                ..SimRigSetup::default()
+            };
+            let (row, pick) = sim_pick(scene, object, seed, &model, setup)?;
             crate::io::write_json(&out.join("pick.json"), &pick)?;
             crate::io::write_json(&out.join("trial.json"), &row)?;
             println!(
@@ -932,13 +936,24 @@ fn embedded_scene() -> Result<Scene> {
     .context("loading the embedded scene")
 }
 
+/// How a trial on the simulated arm is set up beyond the scene and the trial.
+#[derive(Default)]
+struct SimRigSetup {
+    record: Option<PathBuf>,
+    /// The user's side from a rig file's other drivers.
+    headset: Option<crate::hw::Headset<'static>>,
+    /// The head rig's geometry, if not the built-in headset.
+    head_rig: Option<PathBuf>,
+    no_scene_camera: bool,
+}
+
 /// One trial of `object` on the simulated rig (calibration first), optionally recorded.
 fn sim_pick(
     scene: Scene,
     object: String,
     seed: u64,
     model: &Path,
-    record: Option<PathBuf>,
+    setup: SimRigSetup,
 ) -> Result<(crate::eval::study::TrialRow, crate::pipeline::PickLog)> {
     let opts = StudyOptions {
         trials_per_object: 1,
@@ -949,7 +964,12 @@ fn sim_pick(
     };
     let mut ctx = StudyContext::new(scene, opts, model)?;
     let spec = crate::eval::study::trials(&ctx.scene, &ctx.opts)?[0].clone();
-    ctx.record = record;
+    ctx.record = setup.record;
+    ctx.headset = setup.headset;
+    ctx.scene_camera = !setup.no_scene_camera;
+    if let Some(p) = &setup.head_rig {
+        ctx.rig = crate::render::rig::Rig::load(p)?;
+    }
     let row = ctx.run(&spec)?;
     let pick = ctx.last_pick.take().unwrap_or_default();
     Ok((row, pick))
@@ -963,14 +983,20 @@ fn pick_on_rig(
     object: String,
     seed: u64,
 ) -> Result<crate::pipeline::PickLog> {
+    use crate::hw::rig::RigPlan;
     let (_, plan) = crate::hw::rig::RigFile::load(rig)?;
     Ok(match plan {
-        crate::hw::rig::RigPlan::Sim => {
-            let (row, pick) = sim_pick(embedded_scene()?, object, seed, model, record)?;
+        RigPlan::Sim { scene_camera } => {
+            let setup = SimRigSetup {
+                record,
+                no_scene_camera: !scene_camera,
+                ..SimRigSetup::default()
+            };
+            let (row, pick) = sim_pick(embedded_scene()?, object, seed, model, setup)?;
             println!("{}: {}", row.object, row.outcome());
             pick
         }
-        crate::hw::rig::RigPlan::Replay { dir } => {
+        RigPlan::Replay { dir } => {
             if record.is_some() {
                 bail!("--record: a replayed session is already a recording");
             }
@@ -978,37 +1004,153 @@ fn pick_on_rig(
             println!("replayed {}: {}", dir.display(), r.result);
             r.pick
         }
-        crate::hw::rig::RigPlan::Hardware(plan) => hardware_pick(&plan, model, record)?,
+        RigPlan::SimHand(plan) => {
+            let setup = SimRigSetup {
+                record,
+                headset: Some(open_headset(&plan)?),
+                head_rig: plan.head_rig.clone(),
+                no_scene_camera: matches!(plan.scene, crate::hw::rig::ScenePlan::None),
+            };
+            let (row, pick) = sim_pick(embedded_scene()?, object, seed, model, setup)?;
+            println!(
+                "{} (the simulated arm, the user's side from {}): {}",
+                row.object,
+                rig.display(),
+                row.outcome()
+            );
+            pick
+        }
+        RigPlan::Hardware(plan) => hardware_pick(&plan, model, record)?,
     })
 }
 
-/// Calibration and one pick on real devices.
-#[cfg(all(feature = "franka", feature = "realsense", feature = "v4l"))]
+/// The user's side of a rig file that is not the simulated user. A head or scene camera
+/// left to the simulator (`sim`) is `None` here: the simulated rig supplies it.
+fn open_headset(plan: &crate::hw::rig::HeadsetPlan) -> Result<crate::hw::Headset<'static>> {
+    use crate::hw::rig::{EyesPlan, HeadPlan, ScenePlan};
+    use crate::hw::{EyeCameras, FixedHead, HeadPose, PromptTargets, SceneCamera, TargetDisplay};
+    use crate::session::{Replay, Replayed};
+    let replay = match &plan.replay_dir {
+        Some(d) => Some(Replayed(std::rc::Rc::new(Replay::open_streams(d)?))),
+        None => None,
+    };
+    let replayed = || {
+        replay
+            .clone()
+            .expect("the plan names the recording of replayed devices")
+    };
+    let head_rig = || -> Result<crate::render::rig::Rig> {
+        Ok(match &plan.head_rig {
+            Some(p) => crate::render::rig::Rig::load(p)?,
+            None => crate::render::rig::Rig::default_rig()?,
+        })
+    };
+    let (eyes, targets): (Box<dyn EyeCameras>, Box<dyn TargetDisplay>) = match &plan.eyes {
+        EyesPlan::Replay => (Box::new(replayed()), Box::new(replayed())),
+        EyesPlan::Hardware(e) => (open_v4l_eyes(e)?, Box::new(PromptTargets { settle_s: 1.5 })),
+    };
+    let head: Option<Box<dyn HeadPose>> = match &plan.head {
+        HeadPlan::Sim => None,
+        HeadPlan::Fixed(p) => Some(Box::new(FixedHead(*p))),
+        HeadPlan::Replay => Some(Box::new(replayed())),
+    };
+    let scene: Option<Box<dyn SceneCamera>> = match &plan.scene {
+        ScenePlan::None | ScenePlan::Sim => None,
+        ScenePlan::Replay => Some(Box::new(replayed())),
+        ScenePlan::Hardware {
+            device,
+            width,
+            height,
+            exposure,
+            intrinsics,
+        } => {
+            let rig = head_rig()?;
+            let k = match intrinsics {
+                Some(k) => *k,
+                None => {
+                    let k = rig.scene_intrinsics;
+                    if (k.width, k.height) != (*width, *height) {
+                        bail!(
+                            "[scene] intrinsics: the camera streams {width}x{height} but the head \
+                             rig's scene camera model is {}x{}; give intrinsics = [fx, fy, cx, cy]",
+                            k.width,
+                            k.height
+                        );
+                    }
+                    k
+                }
+            };
+            open_v4l_scene(device, k, rig.head_from_scene_camera, *exposure)?
+        }
+    };
+    Ok(crate::hw::Headset {
+        eyes,
+        head,
+        scene,
+        targets,
+    })
+}
+
+#[cfg(feature = "v4l")]
+fn open_v4l_eyes(e: &crate::hw::rig::EyesSection) -> Result<Box<dyn crate::hw::EyeCameras>> {
+    Ok(Box::new(crate::hw::v4l::V4lEyes::open(
+        &e.devices, e.width, e.height, e.exposure,
+    )?))
+}
+
+#[cfg(not(feature = "v4l"))]
+fn open_v4l_eyes(_: &crate::hw::rig::EyesSection) -> Result<Box<dyn crate::hw::EyeCameras>> {
+    bail!("[eyes] driver: `hardware` needs the cargo feature `v4l`")
+}
+
+#[cfg(feature = "v4l")]
+fn open_v4l_scene(
+    device: &str,
+    k: crate::camera::Intrinsics,
+    head_from_camera: crate::math::Pose,
+    exposure: Option<i64>,
+) -> Result<Option<Box<dyn crate::hw::SceneCamera>>> {
+    Ok(Some(Box::new(crate::hw::v4l::V4lScene::open(
+        device,
+        k,
+        head_from_camera,
+        exposure,
+    )?)))
+}
+
+#[cfg(not(feature = "v4l"))]
+fn open_v4l_scene(
+    _: &str,
+    _: crate::camera::Intrinsics,
+    _: crate::math::Pose,
+    _: Option<i64>,
+) -> Result<Option<Box<dyn crate::hw::SceneCamera>>> {
+    bail!("[scene] driver: `hardware` needs the cargo feature `v4l`")
+}
+
+/// Calibration and one pick on the real arm and hand camera.
+#[cfg(all(feature = "franka", feature = "realsense"))]
 fn hardware_pick(
     plan: &crate::hw::rig::HardwarePlan,
     model_path: &Path,
     record: Option<PathBuf>,
 ) -> Result<crate::pipeline::PickLog> {
-    use crate::hw::{franka::FrankaArm, realsense::RealSense, v4l::V4lEyes, DeviceRig};
+    use crate::hw::{franka::FrankaArm, realsense::RealSense, DeviceRig, HandRig};
     let Some(tcp_from_camera) = plan.tcp_from_camera else {
         bail!("[calibration] tcp_from_camera: real devices need the hand-eye calibration");
     };
-    let tracker = match &plan.head_rig {
+    let tracker = match &plan.headset.head_rig {
         Some(p) => crate::render::rig::Rig::load(p)?.tracker_calib(),
         None => crate::render::rig::Rig::default_rig()?.tracker_calib(),
     };
     let model = crate::grasp::GraspFormer::load(model_path, &candle_core::Device::Cpu)?;
+    let headset = open_headset(&plan.headset)?;
     let rig = DeviceRig {
-        arm: FrankaArm::connect(plan.arm.clone())?,
-        rgbd: Box::new(RealSense::open(plan.rgbd.serial.as_deref())?),
-        eyes: Box::new(V4lEyes::open(
-            &plan.eyes.devices,
-            plan.eyes.width,
-            plan.eyes.height,
-            plan.eyes.exposure,
-        )?),
-        base_from_head: plan.base_from_head,
-        target_settle_s: 1.5,
+        hand: HandRig {
+            arm: FrankaArm::connect(plan.arm.clone())?,
+            camera: Box::new(RealSense::open(plan.rgbd.serial.as_deref())?),
+        },
+        headset,
     };
     let mut p = crate::pipeline::Pipeline {
         cfg: crate::pipeline::PipelineConfig::default(),
@@ -1026,7 +1168,7 @@ fn hardware_pick(
         Some(dir) => {
             let meta = serde_json::json!({
                 "tcp_from_camera": crate::session::pose7(&tcp_from_camera),
-                "rig": if plan.head_rig.is_some() { "file" } else { "default" },
+                "rig": if plan.headset.head_rig.is_some() { "file" } else { "default" },
             });
             let mut rec = crate::session::Recorder::create(rig, &dir, meta, false)?;
             p.calibrate(&mut rec)?;
@@ -1043,13 +1185,13 @@ fn hardware_pick(
     Ok(log)
 }
 
-#[cfg(not(all(feature = "franka", feature = "realsense", feature = "v4l")))]
+#[cfg(not(all(feature = "franka", feature = "realsense")))]
 fn hardware_pick(
     _: &crate::hw::rig::HardwarePlan,
     _: &Path,
     _: Option<PathBuf>,
 ) -> Result<crate::pipeline::PickLog> {
-    bail!("real devices need a build with the features franka, realsense and v4l (see README)")
+    bail!("the real arm needs a build with the features franka and realsense (see README)")
 }
 
 /// What `gazegrasp replay` reports.

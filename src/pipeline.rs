@@ -60,6 +60,19 @@ pub struct EyeFrame {
     pub time_s: f64,
 }
 
+/// A frame of the head's scene camera (the user's view), with the calibration a driver
+/// publishes with it.
+#[derive(Clone, Debug)]
+pub struct SceneFrame {
+    pub width: usize,
+    pub height: usize,
+    /// RGB8, row-major.
+    pub rgb: Vec<u8>,
+    pub intrinsics: Intrinsics,
+    /// The camera's optical frame in the head frame (the headset's geometry).
+    pub head_from_camera: Pose,
+}
+
 /// The sensors of a rig, simulated or real.
 pub trait Sensors {
     /// The hand camera's colour with depth aligned to it.
@@ -71,6 +84,8 @@ pub trait Sensors {
     /// Shows the user a calibration target at a point of the base frame (`None` ends
     /// the calibration).
     fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError>;
+    /// A frame of the head's scene camera, or `None` where the rig has none.
+    fn scene(&mut self) -> Result<Option<SceneFrame>, DriverError>;
 }
 
 /// Sees what the pipeline sees and decides, as it happens (for logging and viewers).
@@ -83,6 +98,8 @@ pub trait PickObserver {
     fn eyes(&mut self, _frame: &EyeFrame, _obs: &[PupilObs], _ray_base: Option<&GazeRay>) {}
     /// The confirmed fixation (base frame) and where it meets the cloud.
     fn gaze_point(&mut self, _ray: &GazeRay, _point: &Point3<f64>) {}
+    /// The scene camera's frame at the fixation and where the gaze point falls in it.
+    fn scene(&mut self, _frame: &SceneFrame, _gaze_px: Option<[f64; 2]>) {}
     /// The network's maps over its crop, and the gaze in the grasp view.
     fn maps(&mut self, _maps: &MapSet, _spec: &CropSpec, _gaze: &GazeInImage) {}
     /// The chosen grasp, in the grasp view and in the base.
@@ -228,6 +245,10 @@ pub struct PickLog {
     pub gaze_direction_base: Option<[f64; 3]>,
     pub gaze_sigma_deg: Option<f64>,
     pub gaze_point_base: Option<[f64; 3]>,
+    /// The gaze point in the head's scene camera (where the rig has one), as an eye
+    /// tracker's world view shows it.
+    #[serde(default)]
+    pub gaze_scene_px: Option<[f64; 2]>,
     /// The gaze in the grasp view.
     pub gaze_px: Option<[f64; 3]>,
     /// Chosen grasp rectangle in the grasp view (x, y, angle rad, width px, jaw px).
@@ -377,7 +398,7 @@ impl<'m> Pipeline<'m> {
         rig: &mut R,
         log: &mut PickLog,
         observer: &mut dyn PickObserver,
-    ) -> Result<(GazeRay, f64, f64), PipelineError> {
+    ) -> Result<(GazeRay, Pose, f64, f64), PipelineError> {
         let base_from_head = rig.base_from_head()?;
         let mut filter = FixationFilter::new(self.cfg.fixation.clone());
         let (mut frames, mut with_gaze) = (0usize, 0usize);
@@ -405,7 +426,7 @@ impl<'m> Pipeline<'m> {
                 log.fixation_s = Some(f.end_s - start);
                 let ray = to_base(f.ray);
                 let n = frames as f64;
-                return Ok((ray, acq / n * 1e3, est / n * 1e3));
+                return Ok((ray, base_from_head, acq / n * 1e3, est / n * 1e3));
             }
             if frame.time_s - start > self.cfg.fixation_timeout_s {
                 log.eye_frames = frames;
@@ -436,7 +457,7 @@ impl<'m> Pipeline<'m> {
         let cloud = self.cloud(&frame, &base_from_camera);
 
         // The user's choice.
-        let (ray, eye_acq_ms, eye_ms) = self.fixate(rig, log, observer)?;
+        let (ray, base_from_head, eye_acq_ms, eye_ms) = self.fixate(rig, log, observer)?;
         log.gaze_origin_base = Some(arr(&ray.origin));
         log.gaze_direction_base = Some(ray.direction.into_inner().into());
         log.gaze_sigma_deg = Some(ray.sigma_rad.to_degrees());
@@ -447,6 +468,18 @@ impl<'m> Pipeline<'m> {
         let intersect_ms = g.elapsed().as_secs_f64() * 1e3;
         log.gaze_point_base = Some(arr(&point));
         observer.gaze_point(&ray, &point);
+        if let Some(scene) = rig.scene()? {
+            let pc = (base_from_head * scene.head_from_camera).inverse() * point;
+            let px = scene
+                .intrinsics
+                .project(&pc)
+                .filter(|(u, v)| {
+                    (0.0..scene.width as f64).contains(u) && (0.0..scene.height as f64).contains(v)
+                })
+                .map(|(u, v)| [u, v]);
+            log.gaze_scene_px = px;
+            observer.scene(&scene, px);
+        }
 
         // Look at it from above.
         let close = down_camera(

@@ -8,19 +8,26 @@
 //! checked against the recorded one, so a replay that diverges (other weights, other
 //! code) stops with an error naming the event instead of silently drifting.
 //!
-//! The directory format (version 1):
+//! The directory format (version 2; version 1, which had no scene camera, is read too):
 //!
-//! - `session.json`: `{"format": "gazegrasp-session", "version": 1, "dof", "control_period_s",
+//! - `session.json`: `{"format": "gazegrasp-session", "version": 2, "dof", "control_period_s",
 //!   "meta": {...}}` (`meta` is free-form: scene, seed, calibrations of the recording rig).
 //! - `events.jsonl`: one JSON object per call, in call order, tagged by `"event"`:
 //!   `rgbd` (`rgb`, `depth` file names, `intrinsics`), `eyes` (`time_s`, `images`: file
 //!   names, eye 0 camera 0 first), `head` (`pose`: `[x, y, z, qw, qx, qy, qz]`, base from
 //!   head), `target` (`point` or null), `state` (`q`, `dq`, `gripper_width_m`,
 //!   `gripper_speed_mps`, `time_s`), `joints` (`q`, `dq`), `gripper` (the command),
-//!   `tick`, and `error` (`message`) where a call failed.
+//!   `tick`, `scene` (`frame`: `rgb` file name, `intrinsics`, `head_from_camera`; null
+//!   where the rig has no scene camera), and `error` (`message`, and `call`, the event the
+//!   failed call would have written) where a call failed.
 //! - `frames/rgbd_NNNNNN.png` (RGB8), `frames/rgbd_NNNNNN.f32` (depth in metres,
-//!   little-endian f32, row-major, aligned to colour; 0 is no depth) and
-//!   `frames/eye_NNNNNN_K.png` (8-bit grey near-eye images).
+//!   little-endian f32, row-major, aligned to colour; 0 is no depth),
+//!   `frames/eye_NNNNNN_K.png` (8-bit grey near-eye images) and `frames/scene_NNNNNN.png`
+//!   (RGB8).
+//!
+//! A whole rig replays in strict order ([`Replay::open`]). A rig file may also replay only
+//! some devices (the headset, say, into the simulated arm): [`Replay::open_streams`] keeps
+//! each device's events in their own order, and [`Replayed`] serves them as devices.
 //!
 //! Files are written before the event that names them, so a session cut off mid-run
 //! replays up to its last complete event.
@@ -28,7 +35,7 @@
 use crate::camera::Intrinsics;
 use crate::eye::image::Gray;
 use crate::math::Pose;
-use crate::pipeline::{EyeFrame, RgbdFrame, Sensors};
+use crate::pipeline::{EyeFrame, RgbdFrame, SceneFrame, Sensors};
 use crate::robot::driver::{ArmDriver, ArmState, DriverError, GripperCommand};
 use nalgebra::{Point3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
@@ -38,7 +45,7 @@ use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 
 pub const FORMAT: &str = "gazegrasp-session";
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// `session.json`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -86,9 +93,24 @@ pub enum Event {
         command: GripperEvent,
     },
     Tick,
+    Scene {
+        frame: Option<SceneRecord>,
+    },
     Error {
         message: String,
+        /// The event the call would have written.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        call: Option<String>,
     },
+}
+
+/// A scene camera frame as recorded.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SceneRecord {
+    pub rgb: String,
+    pub intrinsics: Intrinsics,
+    pub head_from_camera: [f64; 7],
 }
 
 /// A gripper command as recorded.
@@ -123,8 +145,21 @@ impl Event {
             Event::Joints { .. } => "joints",
             Event::Gripper { .. } => "gripper",
             Event::Tick => "tick",
+            Event::Scene { .. } => "scene",
             Event::Error { .. } => "error",
         }
+    }
+}
+
+/// The device an event belongs to, for replaying devices apart.
+fn stream_of(event: &str) -> &'static str {
+    match event {
+        "rgbd" => "rgbd",
+        "eyes" => "eyes",
+        "head" => "head",
+        "target" => "target",
+        "scene" => "scene",
+        _ => "arm",
     }
 }
 
@@ -188,6 +223,16 @@ impl<R: Sensors + ArmDriver> Recorder<R> {
         let header_path = dir.join("session.json");
         let frames = if append {
             let h = read_header(dir)?;
+            if h.version != VERSION {
+                return Err(io_err(
+                    dev,
+                    &header_path,
+                    format!(
+                        "version {} recorded: cannot append version {VERSION} events",
+                        h.version
+                    ),
+                ));
+            }
             if h.dof != inner.dof() {
                 return Err(io_err(
                     dev,
@@ -249,6 +294,7 @@ impl<R: Sensors + ArmDriver> Recorder<R> {
 
     fn record<T>(
         &self,
+        call: &str,
         r: Result<T, DriverError>,
         ok: impl FnOnce(&T) -> Event,
     ) -> Result<T, DriverError> {
@@ -256,9 +302,25 @@ impl<R: Sensors + ArmDriver> Recorder<R> {
             Ok(v) => self.push(&ok(v)),
             Err(e) => self.push(&Event::Error {
                 message: e.to_string(),
+                call: Some(call.to_owned()),
             }),
         }
         r
+    }
+
+    /// Writes an image into `frames/`.
+    fn write_png(
+        &self,
+        name: &str,
+        w: usize,
+        h: usize,
+        kind: image::ColorType,
+        px: &[u8],
+    ) -> Result<(), DriverError> {
+        let p = self.frame_path(name);
+        png(w, h, kind, px)
+            .and_then(|d| crate::io::write_atomic(&p, &d).map_err(|e| e.to_string()))
+            .map_err(|e| io_err("recording", &p, e))
     }
 
     /// The wrapped rig (buffered events are flushed first, as on drop).
@@ -306,7 +368,7 @@ impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
             });
             return r;
         }
-        self.record(r, |_| unreachable!("handled above"))
+        self.record("rgbd", r, |_| unreachable!("handled above"))
     }
 
     fn eyes(&mut self) -> Result<EyeFrame, DriverError> {
@@ -316,18 +378,12 @@ impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
             let mut images = Vec::new();
             for (k, g) in f.images.iter().enumerate() {
                 let name = format!("eye_{:06}_{k}.png", self.frames);
-                let p = self.frame_path(&name);
                 let px: Vec<u8> = g
                     .data
                     .iter()
                     .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
                     .collect();
-                let w = png(g.width, g.height, image::ColorType::L8, &px)
-                    .map_err(|e| e.to_string())
-                    .and_then(|d| crate::io::write_atomic(&p, &d).map_err(|e| e.to_string()));
-                if let Err(e) = w {
-                    return Err(io_err("recording", &p, e));
-                }
+                self.write_png(&name, g.width, g.height, image::ColorType::L8, &px)?;
                 images.push(name);
             }
             self.push(&Event::Eyes {
@@ -336,19 +392,37 @@ impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
             });
             return r;
         }
-        self.record(r, |_| unreachable!("handled above"))
+        self.record("eyes", r, |_| unreachable!("handled above"))
     }
 
     fn base_from_head(&mut self) -> Result<Pose, DriverError> {
         let r = self.inner.base_from_head();
-        self.record(r, |p| Event::Head { pose: pose7(p) })
+        self.record("head", r, |p| Event::Head { pose: pose7(p) })
     }
 
     fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
         let r = self.inner.show_target(target_base);
-        self.record(r, |_| Event::Target {
+        self.record("target", r, |_| Event::Target {
             point: target_base.map(|p| [p.x, p.y, p.z]),
         })
+    }
+
+    fn scene(&mut self) -> Result<Option<SceneFrame>, DriverError> {
+        let r = self.inner.scene();
+        let frame = match &r {
+            Ok(Some(f)) => {
+                self.frames += 1;
+                let name = format!("scene_{:06}.png", self.frames);
+                self.write_png(&name, f.width, f.height, image::ColorType::Rgb8, &f.rgb)?;
+                Some(SceneRecord {
+                    rgb: name,
+                    intrinsics: f.intrinsics,
+                    head_from_camera: pose7(&f.head_from_camera),
+                })
+            }
+            _ => None,
+        };
+        self.record("scene", r, |_| Event::Scene { frame })
     }
 }
 
@@ -375,7 +449,7 @@ impl<R: Sensors + ArmDriver> ArmDriver for Recorder<R> {
 
     fn command_joints(&mut self, q: &[f64], dq: &[f64]) -> Result<(), DriverError> {
         let r = self.inner.command_joints(q, dq);
-        self.record(r, |_| Event::Joints {
+        self.record("joints", r, |_| Event::Joints {
             q: q.to_vec(),
             dq: dq.to_vec(),
         })
@@ -383,14 +457,14 @@ impl<R: Sensors + ArmDriver> ArmDriver for Recorder<R> {
 
     fn command_gripper(&mut self, cmd: GripperCommand) -> Result<(), DriverError> {
         let r = self.inner.command_gripper(cmd);
-        self.record(r, |_| Event::Gripper {
+        self.record("gripper", r, |_| Event::Gripper {
             command: cmd.into(),
         })
     }
 
     fn tick(&mut self) -> Result<(), DriverError> {
         let r = self.inner.tick();
-        self.record(r, |_| Event::Tick)
+        self.record("tick", r, |_| Event::Tick)
     }
 }
 
@@ -399,12 +473,12 @@ pub fn read_header(dir: &Path) -> Result<SessionHeader, DriverError> {
     let p = dir.join("session.json");
     let text = std::fs::read_to_string(&p).map_err(|e| io_err("replay", &p, e))?;
     let h: SessionHeader = serde_json::from_str(&text).map_err(|e| io_err("replay", &p, e))?;
-    if h.format != FORMAT || h.version != VERSION {
+    if h.format != FORMAT || !(1..=VERSION).contains(&h.version) {
         return Err(io_err(
             "replay",
             &p,
             format!(
-                "format `{}` version {}: expected `{FORMAT}` version {VERSION}",
+                "format `{}` version {}: expected `{FORMAT}` version 1 to {VERSION}",
                 h.format, h.version
             ),
         ));
@@ -416,7 +490,9 @@ pub fn read_header(dir: &Path) -> Result<SessionHeader, DriverError> {
 pub struct Replay {
     dir: PathBuf,
     pub header: SessionHeader,
-    events: RefCell<VecDeque<(usize, Event)>>,
+    /// Strict: one queue, every call in the recorded order. Streams: a queue per device.
+    streams: RefCell<std::collections::HashMap<&'static str, VecDeque<(usize, Event)>>>,
+    strict: bool,
     /// Events consumed.
     pub done: RefCell<usize>,
     last_state: RefCell<Option<ArmState>>,
@@ -426,27 +502,59 @@ pub struct Replay {
 const COMMAND_TOLERANCE: f64 = 1e-9;
 
 impl Replay {
+    /// A whole rig: every call must come in the recorded order.
     pub fn open(dir: &Path) -> Result<Self, DriverError> {
+        Self::load(dir, true)
+    }
+
+    /// Devices apart: each device's events in their recorded order, whatever the order
+    /// between devices (for a rig that replays only some of them).
+    pub fn open_streams(dir: &Path) -> Result<Self, DriverError> {
+        Self::load(dir, false)
+    }
+
+    fn load(dir: &Path, strict: bool) -> Result<Self, DriverError> {
         let header = read_header(dir)?;
         let p = dir.join("events.jsonl");
         let f = std::fs::File::open(&p).map_err(|e| io_err("replay", &p, e))?;
-        let mut events = VecDeque::new();
+        let mut streams = std::collections::HashMap::new();
+        let lines = count_frames(&p)?;
         for (n, line) in std::io::BufReader::new(f).lines().enumerate() {
             let line = line.map_err(|e| io_err("replay", &p, e))?;
             if line.trim().is_empty() {
                 continue;
             }
-            match serde_json::from_str::<Event>(&line) {
-                Ok(e) => events.push_back((n + 1, e)),
+            let e = match serde_json::from_str::<Event>(&line) {
+                Ok(e) => e,
                 // A torn last line (the recording was cut off) ends the session.
-                Err(_) if n + 1 == count_frames(&p)? => break,
+                Err(_) if n + 1 == lines => break,
                 Err(e) => return Err(io_err("replay", &p, format!("line {}: {e}", n + 1))),
-            }
+            };
+            let stream = match (&e, strict) {
+                (_, true) => "all",
+                (Event::Error { call: Some(c), .. }, false) => stream_of(c),
+                // An error of a version-1 recording names no device: it ends every stream.
+                (Event::Error { call: None, .. }, false) => {
+                    for q in ["rgbd", "eyes", "head", "target", "scene", "arm"] {
+                        streams
+                            .entry(q)
+                            .or_insert_with(VecDeque::new)
+                            .push_back((n + 1, e.clone()));
+                    }
+                    continue;
+                }
+                (e, false) => stream_of(e.name()),
+            };
+            streams
+                .entry(stream)
+                .or_insert_with(VecDeque::new)
+                .push_back((n + 1, e));
         }
         Ok(Self {
             dir: dir.to_owned(),
             header,
-            events: RefCell::new(events),
+            streams: RefCell::new(streams),
+            strict,
             done: RefCell::new(0),
             last_state: RefCell::new(None),
         })
@@ -454,7 +562,7 @@ impl Replay {
 
     /// Events not yet asked for.
     pub fn remaining(&self) -> usize {
-        self.events.borrow().len()
+        self.streams.borrow().values().map(|q| q.len()).sum()
     }
 
     fn err(&self, message: String) -> DriverError {
@@ -466,14 +574,22 @@ impl Replay {
 
     /// The next event, which must be `want` (or an error event, returned as the error).
     fn next(&self, want: &str) -> Result<Event, DriverError> {
-        let Some((line, e)) = self.events.borrow_mut().pop_front() else {
+        let stream = if self.strict { "all" } else { stream_of(want) };
+        let next = self
+            .streams
+            .borrow_mut()
+            .get_mut(stream)
+            .and_then(|q| q.pop_front());
+        let Some((line, e)) = next else {
             return Err(self.err(format!(
                 "the recording ends; the pipeline asked for `{want}` (it ran past the recorded session)"
             )));
         };
         *self.done.borrow_mut() += 1;
         match e {
-            Event::Error { message } => Err(self.err(format!("line {line}: recorded error: {message}"))),
+            Event::Error { message, .. } => {
+                Err(self.err(format!("line {line}: recorded error: {message}")))
+            }
             e if e.name() == want => Ok(e),
             e => Err(self.err(format!(
                 "line {line}: recorded `{}`, the pipeline asked for `{want}` (the run diverged from the recording)",
@@ -501,10 +617,29 @@ impl Replay {
             )))
         }
     }
-}
 
-impl Sensors for Replay {
-    fn rgbd(&mut self) -> Result<RgbdFrame, DriverError> {
+    fn rgb_png(&self, name: &str, size: (u32, u32)) -> Result<Vec<u8>, DriverError> {
+        let p = self.frame(name);
+        let img = image::open(&p)
+            .map_err(|e| io_err("replay", &p, e))?
+            .to_rgb8();
+        if img.dimensions() != size {
+            return Err(io_err(
+                "replay",
+                &p,
+                format!(
+                    "{}x{}, the intrinsics say {}x{}",
+                    img.width(),
+                    img.height(),
+                    size.0,
+                    size.1
+                ),
+            ));
+        }
+        Ok(img.into_raw())
+    }
+
+    fn read_rgbd(&self) -> Result<RgbdFrame, DriverError> {
         let Event::Rgbd {
             rgb,
             depth,
@@ -513,21 +648,8 @@ impl Sensors for Replay {
         else {
             unreachable!("checked by next")
         };
-        let p = self.frame(&rgb);
-        let img = image::open(&p)
-            .map_err(|e| io_err("replay", &p, e))?
-            .to_rgb8();
-        let (w, h) = (img.width() as usize, img.height() as usize);
-        if (w as u32, h as u32) != (intrinsics.width, intrinsics.height) {
-            return Err(io_err(
-                "replay",
-                &p,
-                format!(
-                    "{w}x{h}, the intrinsics say {}x{}",
-                    intrinsics.width, intrinsics.height
-                ),
-            ));
-        }
+        let rgb = self.rgb_png(&rgb, (intrinsics.width, intrinsics.height))?;
+        let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
         let dp = self.frame(&depth);
         let bytes = std::fs::read(&dp).map_err(|e| io_err("replay", &dp, e))?;
         if bytes.len() != w * h * 4 {
@@ -548,13 +670,13 @@ impl Sensors for Replay {
         Ok(RgbdFrame {
             width: w,
             height: h,
-            rgb: img.into_raw(),
+            rgb,
             depth_m,
             intrinsics,
         })
     }
 
-    fn eyes(&mut self) -> Result<EyeFrame, DriverError> {
+    fn read_eyes(&self) -> Result<EyeFrame, DriverError> {
         let Event::Eyes { time_s, images } = self.next("eyes")? else {
             unreachable!("checked by next")
         };
@@ -574,14 +696,37 @@ impl Sensors for Replay {
         })
     }
 
-    fn base_from_head(&mut self) -> Result<Pose, DriverError> {
+    fn read_head(&self) -> Result<Pose, DriverError> {
         let Event::Head { pose } = self.next("head")? else {
             unreachable!("checked by next")
         };
         Ok(pose_from(&pose))
     }
 
-    fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
+    fn read_scene(&self) -> Result<Option<SceneFrame>, DriverError> {
+        // Version 1 had no scene camera.
+        if self.header.version < 2 {
+            return Ok(None);
+        }
+        let Event::Scene { frame } = self.next("scene")? else {
+            unreachable!("checked by next")
+        };
+        let Some(f) = frame else {
+            return Ok(None);
+        };
+        let k = f.intrinsics;
+        Ok(Some(SceneFrame {
+            width: k.width as usize,
+            height: k.height as usize,
+            rgb: self.rgb_png(&f.rgb, (k.width, k.height))?,
+            intrinsics: k,
+            head_from_camera: pose_from(&f.head_from_camera),
+        }))
+    }
+
+    /// The recorded user looked at the recorded targets: the pipeline must ask for the
+    /// same ones, or the replayed eyes would calibrate on other points.
+    fn check_target(&self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
         let Event::Target { point } = self.next("target")? else {
             unreachable!("checked by next")
         };
@@ -593,6 +738,69 @@ impl Sensors for Replay {
                 self.done.borrow()
             ))),
         }
+    }
+}
+
+impl Sensors for Replay {
+    fn rgbd(&mut self) -> Result<RgbdFrame, DriverError> {
+        self.read_rgbd()
+    }
+
+    fn eyes(&mut self) -> Result<EyeFrame, DriverError> {
+        self.read_eyes()
+    }
+
+    fn base_from_head(&mut self) -> Result<Pose, DriverError> {
+        self.read_head()
+    }
+
+    fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
+        self.check_target(target_base)
+    }
+
+    fn scene(&mut self) -> Result<Option<SceneFrame>, DriverError> {
+        self.read_scene()
+    }
+}
+
+/// Replayed devices, one recording shared between them (see [`Replay::open_streams`]).
+#[derive(Clone)]
+pub struct Replayed(pub std::rc::Rc<Replay>);
+
+impl crate::hw::RgbdCamera for Replayed {
+    fn frame(&mut self) -> Result<RgbdFrame, DriverError> {
+        self.0.read_rgbd()
+    }
+}
+
+impl crate::hw::EyeCameras for Replayed {
+    fn frame(&mut self) -> Result<EyeFrame, DriverError> {
+        self.0.read_eyes()
+    }
+}
+
+impl crate::hw::HeadPose for Replayed {
+    fn base_from_head(&mut self) -> Result<Pose, DriverError> {
+        self.0.read_head()
+    }
+}
+
+impl crate::hw::TargetDisplay for Replayed {
+    fn show(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
+        self.0.check_target(target_base)
+    }
+}
+
+/// The scene camera's stream; a recording without scene frames gives a clear error.
+impl crate::hw::SceneCamera for Replayed {
+    fn frame(&mut self) -> Result<SceneFrame, DriverError> {
+        self.0.read_scene()?.ok_or_else(|| {
+            self.0.err(
+                "the recording has no scene camera frames (its rig had none): set [scene] \
+                 driver = \"none\""
+                    .into(),
+            )
+        })
     }
 }
 

@@ -29,6 +29,23 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     let live = json(&rec.join("pick.json"));
     assert!(live["gaze_point_base"].is_array(), "{live}");
     assert!(live["rect"].is_array(), "{live}");
+    // The head's scene camera was recorded and the gaze point falls inside its image.
+    let px = live["gaze_scene_px"]
+        .as_array()
+        .expect("gaze in the scene camera");
+    let (u, v) = (px[0].as_f64().unwrap(), px[1].as_f64().unwrap());
+    assert!(
+        (0.0..640.0).contains(&u) && (0.0..480.0).contains(&v),
+        "{px:?}"
+    );
+    let scenes = std::fs::read_dir(rec.join("frames"))
+        .unwrap()
+        .filter(|e| {
+            let n = e.as_ref().unwrap().file_name();
+            n.to_string_lossy().starts_with("scene_")
+        })
+        .count();
+    assert!(scenes >= 1, "no scene camera frames recorded");
 
     let report = d.join("replay.json");
     let (code, out, err) = gazegrasp(&[
@@ -62,6 +79,55 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     assert_eq!(code, 0, "{out}\n{err}");
     assert_eq!(json(&picked)["gaze_point_base"], live["gaze_point_base"]);
     assert_eq!(json(&picked)["rect"], live["rect"]);
+
+    // Only the user's side replayed (eyes, head, scene camera, calibration), into the
+    // simulated arm and hand camera of the same scene, object and seed: the recorded
+    // gaze drives the twin to the same gaze point and grasp, and the object is lifted
+    // by physics as in the live run.
+    let rig = d.join("gaze.toml");
+    let text = include_str!("../assets/rig/replay-gaze-example.toml")
+        .replace("runs/session", rec.to_str().unwrap());
+    std::fs::write(&rig, text).unwrap();
+    let (code, out, err) = gazegrasp(&[
+        "pick",
+        "--rig",
+        rig.to_str().unwrap(),
+        "--object",
+        "mouse",
+        "--seed",
+        "2",
+        "--json",
+        picked.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    let mixed = json(&picked);
+    for k in [
+        "gaze_point_base",
+        "gaze_direction_base",
+        "gaze_scene_px",
+        "rect",
+        "grasp",
+    ] {
+        assert_eq!(mixed[k], live[k], "{k}");
+    }
+    let trial = json(&rec.join("trial.json"));
+    assert!(out.contains("mouse (the simulated arm"), "{out}");
+    assert_eq!(
+        out.contains("\"grasped\":true"),
+        trial["grasped"] == true,
+        "live {trial}; replayed gaze: {out}"
+    );
+    // A wrong object name is an error before anything runs.
+    fails_with(
+        &[
+            "pick",
+            "--rig",
+            rig.to_str().unwrap(),
+            "--object",
+            "no_such_object",
+        ],
+        &["no_such_object"],
+    );
 
     // Recording into a folder that holds a session is refused; nothing is lost.
     fails_with(

@@ -22,7 +22,7 @@ use crate::grasp::crop::CropSpec;
 use crate::grasp::decode::MapSet;
 use crate::grasp::rect::GraspRect;
 use crate::math::Pose;
-use crate::pipeline::{EyeFrame, PickObserver, RgbdFrame};
+use crate::pipeline::{EyeFrame, PickObserver, RgbdFrame, SceneFrame};
 use crate::render::scene::SceneMeshes;
 use crate::sim::SimWorld;
 
@@ -44,6 +44,9 @@ pub mod paths {
     pub const GAZE_POINT: &str = "world/gaze/point";
     pub const GRASP: &str = "world/grasp";
     pub const EYES: &str = "eyes";
+    /// The head's scene camera (the user's view) and the gaze point in it.
+    pub const SCENE_IMAGE: &str = "scene_camera/image";
+    pub const SCENE_GAZE: &str = "scene_camera/image/gaze";
     pub const QUALITY: &str = "maps/quality";
     pub const ATTENTION: &str = "maps/attention";
     pub const OUTCOME: &str = "trials/outcome";
@@ -391,6 +394,26 @@ impl PickObserver for RrdLog {
                     .with_colors([rerun::Color::from_rgb(255, 120, 0)]),
             ),
         );
+    }
+
+    fn scene(&mut self, frame: &SceneFrame, gaze_px: Option<[f64; 2]>) {
+        self.set_time();
+        let (w, h) = (frame.width as u32, frame.height as u32);
+        warn(self.rec.log(
+            paths::SCENE_IMAGE,
+            &rerun::Image::from_rgb24(frame.rgb.clone(), [w, h]),
+        ));
+        match gaze_px {
+            Some([u, v]) => warn(
+                self.rec.log(
+                    paths::SCENE_GAZE,
+                    &rerun::Points2D::new([[u as f32, v as f32]])
+                        .with_radii([8.0])
+                        .with_colors([rerun::Color::from_rgb(255, 120, 0)]),
+                ),
+            ),
+            None => warn(self.rec.log(paths::SCENE_GAZE, &rerun::Clear::flat())),
+        }
     }
 
     fn maps(&mut self, maps: &MapSet, spec: &CropSpec, gaze: &GazeInImage) {

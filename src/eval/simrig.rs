@@ -1,17 +1,23 @@
 //! The simulated rig: the pipeline's drivers over the physics world and the renderer.
 //! The arm is [`SimArm`]; the RealSense renders the world from the hand camera through
 //! the D435i depth model; the near-eye cameras render the simulated user's eyes; the head
-//! tracker reports the scene's head pose. What the drivers give is what hardware gives.
+//! tracker reports the scene's head pose; the scene camera renders the world from the
+//! head. What the drivers give is what hardware gives.
+//!
+//! A rig file may put other drivers on the user's side (replayed or real near-eye
+//! cameras with the simulated arm): [`SimRig::headset`] then answers for the eyes, the
+//! head pose, the scene camera and the calibration targets instead of the simulated user.
 
 use crate::eye::image::Gray;
+use crate::hw::Headset;
 use crate::math::Pose;
-use crate::pipeline::{EyeFrame, RgbdFrame, Sensors};
+use crate::pipeline::{EyeFrame, RgbdFrame, SceneFrame, Sensors};
 use crate::render::depth_model::DepthModel;
 use crate::render::near_eye::NearEyeSettings;
 use crate::render::rig::Rig;
 use crate::render::scene::{hand_camera, light, material_of, SceneMeshes};
-use crate::render::{Light, Renderer};
-use crate::robot::driver::{ArmDriver, ArmState, DriverError, GripperCommand};
+use crate::render::{Camera, Light, Renderer};
+use crate::robot::driver::{delegate_arm_driver, ArmDriver, DriverError};
 use crate::robot::kinematics::Chain;
 use crate::scene::Scene;
 use crate::sim::{SimArm, SimWorld};
@@ -31,6 +37,12 @@ pub struct SimRig<'r> {
     world_from_head: Pose,
     seed: u64,
     frames: u64,
+    rgbd_frames: u64,
+    /// Whether the head's scene camera renders (on by default; a headset's own scene
+    /// camera takes its place).
+    pub scene_camera: bool,
+    /// Other drivers for the user's side, in place of the simulated user.
+    pub headset: Option<Headset<'static>>,
     /// Instance ids of the last RGB-D frame (for evaluation only).
     pub last_ids: Vec<u32>,
 }
@@ -63,6 +75,9 @@ impl<'r> SimRig<'r> {
             near_eye: NearEyeSettings::default(),
             seed,
             frames: 0,
+            rgbd_frames: 0,
+            scene_camera: true,
+            headset: None,
             last_ids: Vec::new(),
         }
     }
@@ -97,8 +112,11 @@ impl Sensors for SimRig<'_> {
             .render(&camera, &instances, &self.light)
             .map_err(|e| device("simulated D435i", e))?;
         let k = camera.intrinsics;
-        let seed = crate::rng::Rng::derive(self.seed, self.frames + 1).next_u64();
-        self.frames += 1;
+        // The depth noise has its own stream, so it does not depend on how many eye
+        // frames were rendered (or replayed in their place).
+        self.rgbd_frames += 1;
+        let stream = crate::rng::Rng::derive(self.seed, 0x7267_6264).next_u64();
+        let seed = crate::rng::Rng::derive(stream, self.rgbd_frames).next_u64();
         let world = &self.arm.world;
         let mm = self
             .depth_model
@@ -119,6 +137,9 @@ impl Sensors for SimRig<'_> {
     }
 
     fn eyes(&mut self) -> Result<EyeFrame, DriverError> {
+        if let Some(h) = &mut self.headset {
+            return h.eyes.frame();
+        }
         let (t, states) = self.user.frame(&self.world_from_head);
         let mut images = Vec::new();
         for (e, (_, _, cams)) in self.rig.eyes.iter().enumerate() {
@@ -146,10 +167,16 @@ impl Sensors for SimRig<'_> {
     }
 
     fn base_from_head(&mut self) -> Result<Pose, DriverError> {
+        if let Some(h) = self.headset.as_mut().and_then(|h| h.head.as_mut()) {
+            return h.base_from_head();
+        }
         Ok(self.arm.world.world_from_base.inverse() * self.world_from_head)
     }
 
     fn show_target(&mut self, target_base: Option<Point3<f64>>) -> Result<(), DriverError> {
+        if let Some(h) = &mut self.headset {
+            return h.targets.show(target_base);
+        }
         match target_base {
             Some(p) => {
                 let w = self.arm.world.world_from_base * p;
@@ -159,25 +186,37 @@ impl Sensors for SimRig<'_> {
         }
         Ok(())
     }
+
+    fn scene(&mut self) -> Result<Option<SceneFrame>, DriverError> {
+        if let Some(s) = self.headset.as_mut().and_then(|h| h.scene.as_mut()) {
+            return s.frame().map(Some);
+        }
+        if !self.scene_camera {
+            return Ok(None);
+        }
+        let camera = Camera {
+            intrinsics: self.rig.scene_intrinsics,
+            world_from_camera: self.world_from_head * self.rig.head_from_scene_camera,
+        };
+        let instances = self.meshes.instances(&self.arm.world);
+        let frame = self
+            .renderer
+            .render(&camera, &instances, &self.light)
+            .map_err(|e| device("simulated scene camera", e))?;
+        Ok(Some(SceneFrame {
+            width: frame.width as usize,
+            height: frame.height as usize,
+            rgb: frame
+                .color
+                .chunks_exact(4)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect(),
+            intrinsics: camera.intrinsics,
+            head_from_camera: self.rig.head_from_scene_camera,
+        }))
+    }
 }
 
 impl ArmDriver for SimRig<'_> {
-    fn dof(&self) -> usize {
-        self.arm.dof()
-    }
-    fn control_period_s(&self) -> f64 {
-        self.arm.control_period_s()
-    }
-    fn state(&self) -> ArmState {
-        self.arm.state()
-    }
-    fn command_joints(&mut self, q: &[f64], dq: &[f64]) -> Result<(), DriverError> {
-        self.arm.command_joints(q, dq)
-    }
-    fn command_gripper(&mut self, cmd: GripperCommand) -> Result<(), DriverError> {
-        self.arm.command_gripper(cmd)
-    }
-    fn tick(&mut self) -> Result<(), DriverError> {
-        self.arm.tick()
-    }
+    delegate_arm_driver!(arm);
 }

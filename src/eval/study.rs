@@ -284,6 +284,11 @@ pub struct StudyContext {
     pub record: Option<PathBuf>,
     /// What the pipeline logged in the last trial.
     pub last_pick: Option<PickLog>,
+    /// The user's side from other drivers than the simulated user (a rig file's replayed
+    /// or real headset), lent to each trial's rig in turn.
+    pub headset: Option<crate::hw::Headset<'static>>,
+    /// Whether the simulated head's scene camera renders.
+    pub scene_camera: bool,
 }
 
 fn category_of(scene: &Scene, name: &str) -> String {
@@ -344,6 +349,8 @@ impl StudyContext {
             config_hash,
             record: None,
             last_pick: None,
+            headset: None,
+            scene_camera: true,
         })
     }
 
@@ -365,6 +372,8 @@ impl StudyContext {
                 user,
                 self.opts.seed,
             );
+            simrig.headset = self.headset.take();
+            simrig.scene_camera = self.scene_camera;
             let mut p = Pipeline {
                 cfg: self.opts.pipeline.clone(),
                 calib: Calibration {
@@ -384,13 +393,17 @@ impl StudyContext {
                         "rig": "default",
                     });
                     let mut rec = Recorder::create(simrig, dir, meta, false)?;
-                    p.calibrate(&mut rec)
-                        .context("calibrating the simulated user")?;
+                    let r = p.calibrate(&mut rec);
                     rec.flush()?;
+                    simrig = rec.into_inner();
+                    self.headset = simrig.headset.take();
+                    r.context("calibrating the simulated user")?;
                 }
-                None => p
-                    .calibrate(&mut simrig)
-                    .context("calibrating the simulated user")?,
+                None => {
+                    let r = p.calibrate(&mut simrig);
+                    self.headset = simrig.headset.take();
+                    r.context("calibrating the simulated user")?
+                }
             }
             self.calib = Some(p.calib);
         }
@@ -427,6 +440,8 @@ impl StudyContext {
             user,
             spec.seed,
         );
+        rig.headset = self.headset.take();
+        rig.scene_camera = self.scene_camera;
         let pipeline = Pipeline {
             cfg: self.opts.pipeline.clone(),
             calib,
@@ -453,6 +468,7 @@ impl StudyContext {
             }
             None => pipeline.pick(&mut rig, &mut log, observer),
         };
+        self.headset = rig.headset.take();
         self.last_pick = Some(log.clone());
         // Judge: which object is under the chosen grasp, and is the intended one held?
         let selected = log.rect.and_then(|r| {

@@ -1,16 +1,19 @@
-//! Near-eye (and scene) cameras over V4L2/UVC, through the `v4l` crate (feature `v4l`).
+//! Near-eye and scene cameras over V4L2/UVC, through the `v4l` crate (feature `v4l`).
 //!
-//! Each camera is opened by its device path, asked for the configured size in 8-bit grey
-//! (`GREY`; `YUYV` is accepted and its luma taken; `MJPG` is decoded), switched to manual
-//! exposure when the rig file gives one, and streamed through memory-mapped buffers. One
-//! [`EyeFrame`] is one frame of each camera, read in turn; its time is the first camera's
-//! driver timestamp.
+//! Each camera is opened by its device path, asked for the configured size (near-eye
+//! cameras in 8-bit grey, `GREY`, with `YUYV` accepted and its luma taken and `MJPG`
+//! decoded; the scene camera in `RGB3`, `YUYV` converted with BT.601, or `MJPG`), switched
+//! to manual exposure when the rig file gives one, and streamed through memory-mapped
+//! buffers. One [`EyeFrame`] is one frame of each near-eye camera, read in turn; its time
+//! is the first camera's driver timestamp.
 //!
 //! Untested here: no V4L2 device exists on the build machines (CI compiles this module).
 
-use super::EyeCameras;
+use super::{EyeCameras, SceneCamera};
+use crate::camera::Intrinsics;
 use crate::eye::image::Gray;
-use crate::pipeline::EyeFrame;
+use crate::math::Pose;
+use crate::pipeline::{EyeFrame, SceneFrame};
 use crate::robot::driver::DriverError;
 use v4l::buffer::Type;
 use v4l::io::traits::CaptureStream;
@@ -42,6 +45,87 @@ fn dev_err(path: &str, what: &str, e: impl std::fmt::Display) -> DriverError {
     }
 }
 
+impl Camera {
+    /// Opens one device in the first of `codes` it offers at the size.
+    fn open(
+        path: &str,
+        width: u32,
+        height: u32,
+        codes: &[&[u8; 4]],
+        exposure: Option<i64>,
+    ) -> Result<Self, DriverError> {
+        let dev = Device::with_path(path).map_err(|e| dev_err(path, "cannot open", e))?;
+        let mut format = dev
+            .format()
+            .map_err(|e| dev_err(path, "reading the format", e))?;
+        let mut got = None;
+        for code in codes {
+            format.width = width;
+            format.height = height;
+            format.fourcc = FourCC::new(code);
+            match dev.set_format(&format) {
+                Ok(f) if f.fourcc == FourCC::new(code) => {
+                    got = Some(f);
+                    break;
+                }
+                _ => continue,
+            }
+        }
+        let Some(format) = got else {
+            let names: Vec<String> = codes
+                .iter()
+                .map(|c| String::from_utf8_lossy(&c[..]).into_owned())
+                .collect();
+            return Err(dev_err(
+                path,
+                "format",
+                format!("offers none of {} at {width}x{height}", names.join(", ")),
+            ));
+        };
+        if (format.width, format.height) != (width, height) {
+            return Err(dev_err(
+                path,
+                "format",
+                format!(
+                    "gives {}x{}, the rig file asks for {width}x{height}",
+                    format.width, format.height
+                ),
+            ));
+        }
+        if let Some(e) = exposure {
+            dev.set_control(Control {
+                id: CID_EXPOSURE_AUTO,
+                value: v4l::control::Value::Integer(EXPOSURE_MANUAL),
+            })
+            .and_then(|_| {
+                dev.set_control(Control {
+                    id: CID_EXPOSURE_ABSOLUTE,
+                    value: v4l::control::Value::Integer(e),
+                })
+            })
+            .map_err(|err| dev_err(path, &format!("setting exposure {e}"), err))?;
+        }
+        let stream = MmapStream::with_buffers(&dev, Type::VideoCapture, 4)
+            .map_err(|e| dev_err(path, "starting the stream", e))?;
+        Ok(Camera {
+            path: path.to_owned(),
+            stream,
+            format,
+        })
+    }
+
+    /// The next frame's bytes.
+    fn next(&mut self) -> Result<(&[u8], f64), DriverError> {
+        let (bytes, meta) = self
+            .stream
+            .next()
+            .map_err(|e| dev_err(&self.path, "reading a frame", e))?;
+        let used = (meta.bytesused as usize).min(bytes.len());
+        let t = meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6;
+        Ok((&bytes[..used], t))
+    }
+}
+
 impl V4lEyes {
     /// Opens the cameras; an absent device is an error naming its path.
     pub fn open(
@@ -50,64 +134,109 @@ impl V4lEyes {
         height: u32,
         exposure: Option<i64>,
     ) -> Result<Self, DriverError> {
-        let mut cameras = Vec::new();
-        for path in paths {
-            let dev = Device::with_path(path).map_err(|e| dev_err(path, "cannot open", e))?;
-            let mut format = dev
-                .format()
-                .map_err(|e| dev_err(path, "reading the format", e))?;
-            let mut got = None;
-            for code in [b"GREY", b"YUYV", b"MJPG"] {
-                format.width = width;
-                format.height = height;
-                format.fourcc = FourCC::new(code);
-                match dev.set_format(&format) {
-                    Ok(f) if f.fourcc == FourCC::new(code) => {
-                        got = Some(f);
-                        break;
-                    }
-                    _ => continue,
-                }
-            }
-            let Some(format) = got else {
-                return Err(dev_err(
-                    path,
-                    "format",
-                    format!("offers none of GREY, YUYV or MJPG at {width}x{height}"),
-                ));
-            };
-            if (format.width, format.height) != (width, height) {
-                return Err(dev_err(
-                    path,
-                    "format",
-                    format!(
-                        "gives {}x{}, the rig file asks for {width}x{height}",
-                        format.width, format.height
-                    ),
-                ));
-            }
-            if let Some(e) = exposure {
-                dev.set_control(Control {
-                    id: CID_EXPOSURE_AUTO,
-                    value: v4l::control::Value::Integer(EXPOSURE_MANUAL),
-                })
-                .and_then(|_| {
-                    dev.set_control(Control {
-                        id: CID_EXPOSURE_ABSOLUTE,
-                        value: v4l::control::Value::Integer(e),
-                    })
-                })
-                .map_err(|err| dev_err(path, &format!("setting exposure {e}"), err))?;
-            }
-            let stream = MmapStream::with_buffers(&dev, Type::VideoCapture, 4)
-                .map_err(|e| dev_err(path, "starting the stream", e))?;
-            cameras.push(Camera {
-                path: path.clone(),
-                stream,
-                format,
-            });
-        }
+        let cameras = paths
+            .iter()
+            .map(|p| Camera::open(p, width, height, &[b"GREY", b"YUYV", b"MJPG"], exposure))
+            .collect::<Result<_, _>>()?;
         Ok(Self { cameras })
+    }
+}
+
+/// The headset's scene camera over V4L2, with the calibration it publishes.
+pub struct V4lScene {
+    camera: Camera,
+    intrinsics: Intrinsics,
+    head_from_camera: Pose,
+}
+
+impl V4lScene {
+    /// Opens the camera; `intrinsics` must be of the configured size.
+    pub fn open(
+        path: &str,
+        intrinsics: Intrinsics,
+        head_from_camera: Pose,
+        exposure: Option<i64>,
+    ) -> Result<Self, DriverError> {
+        let camera = Camera::open(
+            path,
+            intrinsics.width,
+            intrinsics.height,
+            &[b"RGB3", b"YUYV", b"MJPG"],
+            exposure,
+        )?;
+        Ok(Self {
+            camera,
+            intrinsics,
+            head_from_camera,
+        })
+    }
+}
+
+impl SceneCamera for V4lScene {
+    fn frame(&mut self) -> Result<SceneFrame, DriverError> {
+        let format = self.camera.format;
+        let path = self.camera.path.clone();
+        let (bytes, _) = self.camera.next()?;
+        let rgb = to_rgb(&format, bytes, &path)?;
+        Ok(SceneFrame {
+            width: format.width as usize,
+            height: format.height as usize,
+            rgb,
+            intrinsics: self.intrinsics,
+            head_from_camera: self.head_from_camera,
+        })
+    }
+}
+
+/// One colour frame's bytes as RGB8, row-major without padding.
+fn to_rgb(format: &Format, bytes: &[u8], path: &str) -> Result<Vec<u8>, DriverError> {
+    let (w, h) = (format.width as usize, format.height as usize);
+    let stride = (format.stride as usize).max(1);
+    let short = |row: usize| {
+        Err(dev_err(
+            path,
+            "frame",
+            format!("{} bytes for {w}x{h} ({row} bytes a row)", bytes.len()),
+        ))
+    };
+    if format.fourcc == FourCC::new(b"RGB3") {
+        let stride = stride.max(3 * w);
+        if h == 0 || bytes.len() < stride * (h - 1) + 3 * w {
+            return short(stride);
+        }
+        Ok((0..h)
+            .flat_map(|y| bytes[y * stride..y * stride + 3 * w].iter().copied())
+            .collect())
+    } else if format.fourcc == FourCC::new(b"YUYV") {
+        let stride = stride.max(2 * w);
+        if h == 0 || bytes.len() < stride * (h - 1) + 2 * w {
+            return short(stride);
+        }
+        let mut out = Vec::with_capacity(3 * w * h);
+        for y in 0..h {
+            let row = &bytes[y * stride..];
+            for x in 0..w {
+                // Each pair of pixels shares its U and V.
+                let luma = row[2 * x] as f32;
+                let pair = 4 * (x / 2);
+                let (u, v) = (row[pair + 1] as f32 - 128.0, row[pair + 3] as f32 - 128.0);
+                let c = |v: f32| v.round().clamp(0.0, 255.0) as u8;
+                out.extend([
+                    c(luma + 1.402 * v),
+                    c(luma - 0.344_136 * u - 0.714_136 * v),
+                    c(luma + 1.772 * u),
+                ]);
+            }
+        }
+        Ok(out)
+    } else {
+        let img = image::load_from_memory_with_format(bytes, image::ImageFormat::Jpeg)
+            .map_err(|e| dev_err(path, "decoding MJPG", e))?
+            .to_rgb8();
+        if (img.width() as usize, img.height() as usize) != (w, h) {
+            return Err(dev_err(path, "frame", "MJPG of another size"));
+        }
+        Ok(img.into_raw())
     }
 }
 
@@ -164,13 +293,11 @@ impl EyeCameras for V4lEyes {
         let mut images = Vec::with_capacity(self.cameras.len());
         let mut time_s = None;
         for c in &mut self.cameras {
-            let (bytes, meta) = c
-                .stream
-                .next()
-                .map_err(|e| dev_err(&c.path, "reading a frame", e))?;
-            let used = (meta.bytesused as usize).min(bytes.len());
-            time_s.get_or_insert(meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6);
-            images.push(to_gray(&c.format, &bytes[..used], &c.path)?);
+            let format = c.format;
+            let path = c.path.clone();
+            let (bytes, t) = c.next()?;
+            time_s.get_or_insert(t);
+            images.push(to_gray(&format, bytes, &path)?);
         }
         Ok(EyeFrame {
             images,
@@ -204,5 +331,25 @@ mod tests {
                 .to_string()
                 .contains("/dev/does-not-exist")
         );
+    }
+
+    #[test]
+    fn colour_frames_become_rgb() {
+        let mut f = Format::new(2, 2, FourCC::new(b"RGB3"));
+        f.stride = 7;
+        let rgb3 = [1, 2, 3, 4, 5, 6, 0, 7, 8, 9, 10, 11, 12, 0];
+        let c = to_rgb(&f, &rgb3, "/dev/s").unwrap();
+        assert_eq!(c, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
+        // YUYV: grey where U = V = 128; pure red's Y, U, V (BT.601 full range).
+        f.fourcc = FourCC::new(b"YUYV");
+        f.stride = 4;
+        let yuyv = [100, 128, 200, 128, 76, 85, 76, 255];
+        let c = to_rgb(&f, &yuyv, "/dev/s").unwrap();
+        assert_eq!(&c[..6], &[100, 100, 100, 200, 200, 200]);
+        for px in c[6..].chunks(3) {
+            assert!(px[0] >= 250 && px[1] <= 5 && px[2] <= 5, "{px:?}");
+        }
+        let e = to_rgb(&f, &yuyv[..6], "/dev/s").unwrap_err().to_string();
+        assert!(e.contains("/dev/s") && e.contains("6 bytes"), "{e}");
     }
 }

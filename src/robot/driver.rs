@@ -51,6 +51,39 @@ pub trait ArmDriver {
     fn tick(&mut self) -> Result<(), DriverError>;
 }
 
+/// The body of an `impl ArmDriver` for a type that passes every call to its field
+/// `$field` (a rig made of an arm and other devices).
+macro_rules! delegate_arm_driver {
+    ($field:ident) => {
+        fn dof(&self) -> usize {
+            self.$field.dof()
+        }
+        fn control_period_s(&self) -> f64 {
+            self.$field.control_period_s()
+        }
+        fn state(&self) -> $crate::robot::driver::ArmState {
+            self.$field.state()
+        }
+        fn command_joints(
+            &mut self,
+            q: &[f64],
+            dq: &[f64],
+        ) -> Result<(), $crate::robot::driver::DriverError> {
+            self.$field.command_joints(q, dq)
+        }
+        fn command_gripper(
+            &mut self,
+            cmd: $crate::robot::driver::GripperCommand,
+        ) -> Result<(), $crate::robot::driver::DriverError> {
+            self.$field.command_gripper(cmd)
+        }
+        fn tick(&mut self) -> Result<(), $crate::robot::driver::DriverError> {
+            self.$field.tick()
+        }
+    };
+}
+pub(crate) use delegate_arm_driver;
+
 /// Checks a joint command's length and values.
 pub fn check_command(dof: usize, q: &[f64], dq: &[f64]) -> Result<(), DriverError> {
     for v in [q, dq] {
