@@ -1007,7 +1007,7 @@ fn pick_on_rig(
         RigPlan::SimHand(plan) => {
             let setup = SimRigSetup {
                 record,
-                headset: Some(open_headset(&plan)?),
+                headset: Some(open_headset(&plan, rig)?),
                 head_rig: plan.head_rig.clone(),
                 no_scene_camera: matches!(plan.scene, crate::hw::rig::ScenePlan::None),
             };
@@ -1020,18 +1020,24 @@ fn pick_on_rig(
             );
             pick
         }
-        RigPlan::Hardware(plan) => hardware_pick(&plan, model, record)?,
+        RigPlan::Hardware(plan) => hardware_pick(&plan, rig, model, record)?,
     })
 }
 
 /// The user's side of a rig file that is not the simulated user. A head or scene camera
 /// left to the simulator (`sim`) is `None` here: the simulated rig supplies it.
-fn open_headset(plan: &crate::hw::rig::HeadsetPlan) -> Result<crate::hw::Headset<'static>> {
+fn open_headset(
+    plan: &crate::hw::rig::HeadsetPlan,
+    rig_file: &Path,
+) -> Result<crate::hw::Headset<'static>> {
     use crate::hw::rig::{EyesPlan, HeadPlan, ScenePlan};
     use crate::hw::{EyeCameras, FixedHead, HeadPose, PromptTargets, SceneCamera, TargetDisplay};
     use crate::session::{Replay, Replayed};
+    let at = |field: &str| format!("{}: {field}", rig_file.display());
     let replay = match &plan.replay_dir {
-        Some(d) => Some(Replayed(std::rc::Rc::new(Replay::open_streams(d)?))),
+        Some(d) => Some(Replayed(std::rc::Rc::new(
+            Replay::open_streams(d).with_context(|| at("[replay] dir"))?,
+        ))),
         None => None,
     };
     let replayed = || {
@@ -1047,7 +1053,10 @@ fn open_headset(plan: &crate::hw::rig::HeadsetPlan) -> Result<crate::hw::Headset
     };
     let (eyes, targets): (Box<dyn EyeCameras>, Box<dyn TargetDisplay>) = match &plan.eyes {
         EyesPlan::Replay => (Box::new(replayed()), Box::new(replayed())),
-        EyesPlan::Hardware(e) => (open_v4l_eyes(e)?, Box::new(PromptTargets { settle_s: 1.5 })),
+        EyesPlan::Hardware(e) => (
+            open_v4l_eyes(e).with_context(|| at("[eyes] devices"))?,
+            Box::new(PromptTargets { settle_s: 1.5 }),
+        ),
     };
     let head: Option<Box<dyn HeadPose>> = match &plan.head {
         HeadPlan::Sim => None,
@@ -1080,7 +1089,8 @@ fn open_headset(plan: &crate::hw::rig::HeadsetPlan) -> Result<crate::hw::Headset
                     k
                 }
             };
-            open_v4l_scene(device, k, rig.head_from_scene_camera, *exposure)?
+            open_v4l_scene(device, k, rig.head_from_scene_camera, *exposure)
+                .with_context(|| at("[scene] device"))?
         }
     };
     Ok(crate::hw::Headset {
@@ -1132,6 +1142,7 @@ fn open_v4l_scene(
 #[cfg(all(feature = "franka", feature = "realsense"))]
 fn hardware_pick(
     plan: &crate::hw::rig::HardwarePlan,
+    rig_file: &Path,
     model_path: &Path,
     record: Option<PathBuf>,
 ) -> Result<crate::pipeline::PickLog> {
@@ -1144,11 +1155,14 @@ fn hardware_pick(
         None => crate::render::rig::Rig::default_rig()?.tracker_calib(),
     };
     let model = crate::grasp::GraspFormer::load(model_path, &candle_core::Device::Cpu)?;
-    let headset = open_headset(&plan.headset)?;
+    let at = |field: &str| format!("{}: {field}", rig_file.display());
+    let headset = open_headset(&plan.headset, rig_file)?;
     let rig = DeviceRig {
         hand: HandRig {
-            arm: FrankaArm::connect(plan.arm.clone())?,
-            camera: Box::new(RealSense::open(plan.rgbd.serial.as_deref())?),
+            arm: FrankaArm::connect(plan.arm.clone()).with_context(|| at("[arm.franka] host"))?,
+            camera: Box::new(
+                RealSense::open(plan.rgbd.serial.as_deref()).with_context(|| at("[rgbd]"))?,
+            ),
         },
         headset,
     };
@@ -1188,6 +1202,7 @@ fn hardware_pick(
 #[cfg(not(all(feature = "franka", feature = "realsense")))]
 fn hardware_pick(
     _: &crate::hw::rig::HardwarePlan,
+    _: &Path,
     _: &Path,
     _: Option<PathBuf>,
 ) -> Result<crate::pipeline::PickLog> {

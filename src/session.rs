@@ -13,11 +13,11 @@
 //! - `session.json`: `{"format": "gazegrasp-session", "version": 2, "dof", "control_period_s",
 //!   "meta": {...}}` (`meta` is free-form: scene, seed, calibrations of the recording rig).
 //! - `events.jsonl`: one JSON object per call, in call order, tagged by `"event"`:
-//!   `rgbd` (`rgb`, `depth` file names, `intrinsics`), `eyes` (`time_s`, `images`: file
+//!   `rgbd` (`rgb`, `depth` file names, `intrinsics`, `host_time_s`), `eyes` (`time_s`, `images`: file
 //!   names, eye 0 camera 0 first), `head` (`pose`: `[x, y, z, qw, qx, qy, qz]`, base from
 //!   head), `target` (`point` or null), `state` (`q`, `dq`, `gripper_width_m`,
 //!   `gripper_speed_mps`, `time_s`), `joints` (`q`, `dq`), `gripper` (the command),
-//!   `tick`, `scene` (`frame`: `rgb` file name, `intrinsics`, `head_from_camera`; null
+//!   `tick`, `scene` (`frame`: `rgb` file name, `intrinsics`, `head_from_camera`, `host_time_s`; null
 //!   where the rig has no scene camera), and `error` (`message`, and `call`, the event the
 //!   failed call would have written) where a call failed.
 //! - `frames/rgbd_NNNNNN.png` (RGB8), `frames/rgbd_NNNNNN.f32` (depth in metres,
@@ -67,6 +67,10 @@ pub enum Event {
         rgb: String,
         depth: String,
         intrinsics: Intrinsics,
+        /// When the frame came, in seconds of the recording host's monotonic clock since
+        /// the recorder started (each appended part of a session starts again at 0).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        host_time_s: Option<f64>,
     },
     Eyes {
         time_s: f64,
@@ -111,6 +115,8 @@ pub struct SceneRecord {
     pub rgb: String,
     pub intrinsics: Intrinsics,
     pub head_from_camera: [f64; 7],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host_time_s: Option<f64>,
 }
 
 /// A gripper command as recorded.
@@ -205,6 +211,7 @@ pub struct Recorder<R> {
     events: RefCell<std::io::BufWriter<std::fs::File>>,
     frames: usize,
     failed: RefCell<Option<String>>,
+    start: std::time::Instant,
 }
 
 impl<R: Sensors + ArmDriver> Recorder<R> {
@@ -270,6 +277,7 @@ impl<R: Sensors + ArmDriver> Recorder<R> {
             events: RefCell::new(std::io::BufWriter::new(file)),
             frames,
             failed: RefCell::new(None),
+            start: std::time::Instant::now(),
         })
     }
 
@@ -365,6 +373,7 @@ impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
                 rgb,
                 depth,
                 intrinsics: f.intrinsics,
+                host_time_s: Some(self.start.elapsed().as_secs_f64()),
             });
             return r;
         }
@@ -418,6 +427,7 @@ impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
                     rgb: name,
                     intrinsics: f.intrinsics,
                     head_from_camera: pose7(&f.head_from_camera),
+                    host_time_s: Some(self.start.elapsed().as_secs_f64()),
                 })
             }
             _ => None,
@@ -644,6 +654,7 @@ impl Replay {
             rgb,
             depth,
             intrinsics,
+            ..
         } = self.next("rgbd")?
         else {
             unreachable!("checked by next")
