@@ -24,7 +24,9 @@ use crate::rng::Rng;
 pub struct FusionConfig {
     /// Neighbouring pixels belong to one surface if their depths differ by less than this.
     pub depth_step_m: f64,
-    /// Pixels this close to the support plane are the table.
+    /// Pixels this close to the support plane are the table. 3 mm is five times the
+    /// D435i's depth noise at the grasp view's 0.4 m, and leaves most of a 7 mm pencil
+    /// above it (at 6 mm, a 1 mm ridge in millimetre depth steps broke into fragments).
     pub plane_tolerance_m: f64,
     /// Neighbours whose colours differ (sum of absolute RGB differences) by more than this
     /// belong to different surfaces, unless their depths agree within a quarter step.
@@ -52,7 +54,7 @@ impl Default for FusionConfig {
     fn default() -> Self {
         Self {
             depth_step_m: 0.006,
-            plane_tolerance_m: 0.006,
+            plane_tolerance_m: 0.003,
             colour_step: 90,
             min_sigma_px: 4.0,
             decode: DecodeConfig::default(),
@@ -194,7 +196,16 @@ pub fn surface_region(
             && plane.distance(&k.deproject((i % w) as f64, (i / w) as f64, d as f64))
                 > cfg.plane_tolerance_m
     };
-    // The seed: nearest off-plane pixel to the gaze.
+    // The seed: the nearest pixel to the gaze that is off the plane with its four
+    // neighbours (a lone noisy table pixel is not a surface).
+    let seed_ok = |i: usize| {
+        let (u, v) = (i % w, i / w);
+        u > 0
+            && v > 0
+            && u + 1 < w
+            && v + 1 < h
+            && [i, i - 1, i + 1, i - w, i + w].into_iter().all(off_plane)
+    };
     let (gu, gv) = (gaze.u.round() as isize, gaze.v.round() as isize);
     let r = radius_px.ceil() as isize;
     let mut seed: Option<(f64, usize)> = None;
@@ -206,7 +217,7 @@ pub fn surface_region(
                 continue;
             }
             let i = v as usize * w + u as usize;
-            if seed.as_ref().is_none_or(|s| d2 < s.0) && off_plane(i) {
+            if seed.as_ref().is_none_or(|s| d2 < s.0) && seed_ok(i) {
                 seed = Some((d2, i));
             }
         }
@@ -254,6 +265,22 @@ pub fn surface_region(
         }
     }
     Ok(mask)
+}
+
+/// Pixels that are not the table: off the support plane, or without depth (the steep
+/// sides of rounded objects and the holes along edges). The open fingers must clear all
+/// of these on their way down, not only the gazed surface's top.
+pub fn silhouette(view: &RgbdView, plane: &Plane, cfg: &FusionConfig) -> Vec<bool> {
+    let (w, k) = (view.width, view.intrinsics);
+    view.depth_m
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| {
+            !(d > 0.0 && d.is_finite())
+                || plane.distance(&k.deproject((i % w) as f64, (i / w) as f64, d as f64))
+                    > cfg.plane_tolerance_m
+        })
+        .collect()
 }
 
 /// The attention map: a Gaussian around the gaze pixel.
@@ -385,11 +412,13 @@ pub fn narrow_axis(
 }
 
 /// The best grasp of a crop's maps on the gazed surface: arg max of smoothed quality times
-/// attention over the region's pixels.
+/// attention over the region's pixels. Where the angle comes from the shape, the opening
+/// spans the `silhouette` (what is not table) along the closing line.
 pub fn choose(
     maps: &MapSet,
     spec: &CropSpec,
     region: &[bool],
+    silhouette: &[bool],
     view: &RgbdView,
     gaze: &GazeInImage,
     cfg: &FusionConfig,
@@ -457,7 +486,7 @@ pub fn choose(
             };
             let max_px = cfg.max_opening_m * px_per_m;
             let span = span_along(
-                region,
+                silhouette,
                 view.width,
                 view.height,
                 (rect.x, rect.y),
@@ -466,8 +495,9 @@ pub fn choose(
                 3.0,
             );
             if let Some((lo, hi)) = span {
-                // Centre the fingers on the surface's chord along the closing line, and
-                // open to its length plus clearance, within the gripper's stroke.
+                // Centre the fingers on the object's chord along the closing line (its
+                // silhouette: a rounded body is wider below its top surface), and open
+                // to its length plus clearance, within the gripper's stroke.
                 let mid = 0.5 * (lo + hi);
                 let (sy, sx) = angle.sin_cos();
                 let chord = hi - lo + 1.0;
@@ -673,7 +703,7 @@ mod tests {
                 v: spec.cy,
                 sigma_px: 8.0,
             };
-            let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+            let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
             let (x, _) = spec.to_crop(c.rect.x, c.rect.y);
             assert!((x - want).abs() < 1.5, "gaze at {gu}: chose {x}");
         }
@@ -687,7 +717,7 @@ mod tests {
             sigma_px: 8.0,
         };
         assert!(matches!(
-            choose(&none, &spec, &region, &view, &gaze, &cfg),
+            choose(&none, &spec, &region, &region, &view, &gaze, &cfg),
             Err(FusionError::NoGrasp { .. })
         ));
     }
@@ -731,16 +761,16 @@ mod tests {
                 m.quality[(31 + dy) * n + 31 + dx] = 0.9;
             }
         }
-        let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Model);
         // ... is kept; along x (wrong for this box, but confident) is kept too.
         m.cos2 = vec![0.9; n * n];
-        let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Model);
         assert!(c.rect.angle_rad.abs() < 0.01);
         // No angle (the mean of conflicting labels): the shape decides, with clearance.
         m.cos2 = vec![0.05; n * n];
-        let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Shape);
         assert!(
             crate::grasp::rect::angle_between_lines(c.rect.angle_rad, std::f64::consts::FRAC_PI_2)
@@ -757,8 +787,112 @@ mod tests {
                 m.quality[(41 + dy) * n + 31 + dx] = 0.9;
             }
         }
-        let c = choose(&m, &spec, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Shape);
         assert!((c.rect.y - k.cy).abs() < 2.0, "{} vs {}", c.rect.y, k.cy);
+    }
+
+    #[test]
+    fn a_thin_pencil_on_a_noisy_table_is_one_surface() {
+        // A 7 mm pencil along x on a table 0.40 m below the camera, depth in whole
+        // millimetres with the D435i's noise there (0.6 mm), and a lone noisy table pixel
+        // nearer the gaze than the pencil.
+        let k = Intrinsics::d435i_color();
+        let (w, h) = (k.width as usize, k.height as usize);
+        let mut rng = Rng::new(4);
+        let (table, r) = (0.40, 0.0035);
+        let mut depth = vec![0f32; w * h];
+        let rgb = vec![150u8; w * h * 3];
+        for v in 0..h {
+            for u in 0..w {
+                let y = (v as f64 + 0.5 - k.cy) / k.fy * table;
+                let x = (u as f64 + 0.5 - k.cx) / k.fx * table;
+                let top = if y.abs() < r && x.abs() < 0.08 {
+                    r + (r * r - y * y).sqrt()
+                } else {
+                    0.0
+                };
+                let z = table - top + 0.0006 * rng.normal();
+                depth[v * w + u] = ((z * 1000.0).round() / 1000.0) as f32;
+            }
+        }
+        let (gu, gv) = (k.cx.round() as usize + 5, k.cy.round() as usize - 14);
+        depth[gv * w + gu] = 0.39;
+        let view = view(&k, &depth, &rgb);
+        let cfg = FusionConfig::default();
+        let plane = support_plane(&view, cfg.plane_tolerance_m, 1).unwrap();
+        let gaze = GazeInImage {
+            u: gu as f64,
+            v: gv as f64 + 2.0,
+            sigma_px: 10.0,
+        };
+        let region = surface_region(&view, &plane, &gaze, 30.0, &cfg).unwrap();
+        let n = region.iter().filter(|&&b| b).count();
+        // Most of the pencil (about 11 x 245 px) and nothing of the table.
+        assert!(n > 1500, "{n} pixels");
+        assert!(!region[gv * w + gu], "the lone pixel seeded the region");
+        let (angle, _) = narrow_axis(&region, w, h, k.cx, k.cy, cfg.shape_radius_px).unwrap();
+        assert!(
+            crate::grasp::rect::angle_between_lines(angle, std::f64::consts::FRAC_PI_2) < 0.05,
+            "{angle}"
+        );
+    }
+
+    #[test]
+    fn the_opening_clears_what_the_region_misses() {
+        // The 6x4 cm box with its top 1 cm across showing only its top surface: the
+        // rest (a rounded side, say) has no depth. The region is the 3 cm that has; the
+        // fingers must open across all 4 cm.
+        let (k, mut depth, rgb) = scene();
+        let (w, h) = (k.width as usize, k.height as usize);
+        for v in 0..h {
+            let y = (v as f64 - k.cy) / k.fy * 0.45;
+            if (-0.02..-0.01).contains(&y) {
+                for u in 0..w {
+                    let x = (u as f64 - k.cx) / k.fx * 0.45;
+                    if x.abs() < 0.03 {
+                        depth[v * w + u] = 0.0;
+                    }
+                }
+            }
+        }
+        let view = view(&k, &depth, &rgb);
+        let cfg = FusionConfig::default();
+        let plane = support_plane(&view, cfg.plane_tolerance_m, 1).unwrap();
+        let gaze = GazeInImage {
+            u: k.cx,
+            v: k.cy + 10.0,
+            sigma_px: 8.0,
+        };
+        let region = surface_region(&view, &plane, &gaze, 30.0, &cfg).unwrap();
+        let sil = silhouette(&view, &plane, &cfg);
+        let n = 64;
+        let spec = CropSpec::centred(k.cx.round(), k.cy.round() + 10.0, n);
+        let mut m = MapSet {
+            h: n,
+            w: n,
+            quality: vec![0.0; n * n],
+            cos2: vec![0.05; n * n],
+            sin2: vec![0.0; n * n],
+            width: vec![0.2; n * n],
+        };
+        for dy in 0..3 {
+            for dx in 0..3 {
+                m.quality[(31 + dy) * n + 31 + dx] = 0.9;
+            }
+        }
+        let px_m = 0.45 / k.fx;
+        let on_region = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &sil, &view, &gaze, &cfg).unwrap();
+        assert_eq!(c.angle_source, AngleSource::Shape);
+        assert!(
+            on_region.rect.width_px * px_m < 0.052,
+            "{}",
+            on_region.rect.width_px * px_m
+        );
+        let opening = c.rect.width_px * px_m;
+        assert!((0.058..0.064).contains(&opening), "{opening}");
+        // Centred on the whole box, not on the part with depth.
+        assert!((c.rect.y - k.cy).abs() < 3.0, "{} vs {}", c.rect.y, k.cy);
     }
 }

@@ -23,8 +23,8 @@ use crate::eye::tracker::{
     TrackerCalib,
 };
 use crate::fusion::{
-    choose, grasp_in_base, support_plane, surface_region, AngleSource, Choice, FusionConfig,
-    FusionError, GazeInImage, GraspInBase, RgbdView,
+    choose, grasp_in_base, silhouette, support_plane, surface_region, AngleSource, Choice,
+    FusionConfig, FusionError, GazeInImage, GraspInBase, RgbdView,
 };
 use crate::grasp::crop::{input, CropSpec};
 use crate::grasp::data::Sample;
@@ -39,6 +39,9 @@ use crate::robot::motion::{
     top_down, Grasp, Motion, MotionConfig, MotionError, PAD_LENGTH_M, PANDA_MAX_WIDTH_M,
     TCP_TO_TIP_M,
 };
+
+/// How far over the gripper's stroke a measured opening may be and still be the stroke.
+const WIDTH_ROUNDING_M: f64 = 0.001;
 
 /// One aligned RGB-D frame as the camera driver gives it.
 #[derive(Clone, Debug)]
@@ -545,7 +548,15 @@ impl<'m> Pipeline<'m> {
             angle_confidence,
             angle_source,
             ..
-        } = choose(&set, &spec, &region, &view, &gaze, fc)?;
+        } = choose(
+            &set,
+            &spec,
+            &region,
+            &silhouette(&view, &plane, fc),
+            &view,
+            &gaze,
+            fc,
+        )?;
         let grasp = grasp_in_base(&rect, &view, &plane, &base_from_camera)?;
         let detection = d.elapsed().as_secs_f64() * 1e3;
         observer.maps(&set, &spec, &gaze);
@@ -565,8 +576,10 @@ impl<'m> Pipeline<'m> {
             total: image_acquisition + preprocessing + gaze_estimation + detection,
         };
 
-        // Execute: fingertips a pad's length below the top, above the table.
-        if grasp.width_m > PANDA_MAX_WIDTH_M {
+        // Execute: fingertips a pad's length below the top, above the table. An opening
+        // capped at the stroke in pixels comes back a hair over it in metres (the depth
+        // under the centre is not the plane's): within a millimetre it is the stroke.
+        if grasp.width_m > PANDA_MAX_WIDTH_M + WIDTH_ROUNDING_M {
             return Err(PipelineError::TooWide {
                 width_m: grasp.width_m,
                 max_m: PANDA_MAX_WIDTH_M,
@@ -585,7 +598,7 @@ impl<'m> Pipeline<'m> {
         );
         let g = Grasp {
             base_from_tcp: tcp,
-            width_m: grasp.width_m,
+            width_m: grasp.width_m.min(PANDA_MAX_WIDTH_M),
         };
         let mut m = Motion::new(rig, &self.chain, self.cfg.motion.clone());
         m.pick(&g)?;
