@@ -78,6 +78,10 @@ enum Command {
         /// Log the run for the rerun viewer to this .rrd file.
         #[arg(long)]
         rrd: Option<PathBuf>,
+        /// Pick and place: after each grasp the user looks at a free spot on the table
+        /// and the object is put down there (`placed` in the results and report).
+        #[arg(long)]
+        place: bool,
     },
     /// Merges study folders (e.g. shards) into one, de-duplicating trials by id.
     Merge {
@@ -386,6 +390,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             shard_count,
             latency_configs,
             rrd,
+            place,
         } => {
             let shard = Shard::resolve(shard_index, shard_count, |k| std::env::var(k).ok())?;
             if trials == 0 {
@@ -412,6 +417,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 distractors,
                 only: objects,
                 latency_configs,
+                place,
                 ..StudyOptions::default()
             };
             study(scene, opts, &model, &out, shard, rrd.as_deref())
@@ -1262,7 +1268,7 @@ fn replay_session(dir: &Path, model_path: &Path) -> Result<ReplayReport> {
         .context("calibrating from the recording")?;
     let mut pick = crate::pipeline::PickLog::default();
     let result = match p.pick(&mut replay, &mut pick, &mut crate::pipeline::NoObserver) {
-        Ok(()) => "ok".to_owned(),
+        Ok(_) => "ok".to_owned(),
         Err(e) => {
             if let crate::pipeline::PipelineError::Driver(d) = &e {
                 bail!("replaying {}: {d}", dir.display());

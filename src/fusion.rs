@@ -267,20 +267,15 @@ pub fn surface_region(
     Ok(mask)
 }
 
-/// Pixels that are not the table: off the support plane, or without depth (the steep
+/// Whether pixel `i` is not the table: off the support plane, or without depth (the steep
 /// sides of rounded objects and the holes along edges). The open fingers must clear all
 /// of these on their way down, not only the gazed surface's top.
-pub fn silhouette(view: &RgbdView, plane: &Plane, cfg: &FusionConfig) -> Vec<bool> {
+pub fn not_table(view: &RgbdView, plane: &Plane, cfg: &FusionConfig, i: usize) -> bool {
+    let d = view.depth_m[i];
     let (w, k) = (view.width, view.intrinsics);
-    view.depth_m
-        .iter()
-        .enumerate()
-        .map(|(i, &d)| {
-            !(d > 0.0 && d.is_finite())
-                || plane.distance(&k.deproject((i % w) as f64, (i / w) as f64, d as f64))
-                    > cfg.plane_tolerance_m
-        })
-        .collect()
+    !(d > 0.0 && d.is_finite())
+        || plane.distance(&k.deproject((i % w) as f64, (i / w) as f64, d as f64))
+            > cfg.plane_tolerance_m
 }
 
 /// The attention map: a Gaussian around the gaze pixel.
@@ -311,12 +306,13 @@ pub struct Choice {
     pub angle_source: AngleSource,
 }
 
-/// The region's span along the line through `(u, v)` in direction `angle`: the offsets
+/// The span of the pixels `inside` says belong to a region along the line through
+/// `(u, v)` in direction `angle`: the offsets
 /// (pixels, signed along the direction) of its first and last pixels, walking out up to
 /// `max_px` each way and bridging holes (missing depth) of up to `gap_px`. `None` if
 /// `(u, v)` itself is not near the region.
 pub fn span_along(
-    region: &[bool],
+    inside_px: impl Fn(usize) -> bool,
     width: usize,
     height: usize,
     (u, v): (f64, f64),
@@ -331,7 +327,7 @@ pub fn span_along(
             && y >= 0.0
             && (x as usize) < width
             && (y as usize) < height
-            && region[y as usize * width + x as usize]
+            && inside_px(y as usize * width + x as usize)
     };
     let step = 0.5;
     // Start from the region pixel nearest the centre on the line.
@@ -413,12 +409,13 @@ pub fn narrow_axis(
 
 /// The best grasp of a crop's maps on the gazed surface: arg max of smoothed quality times
 /// attention over the region's pixels. Where the angle comes from the shape, the opening
-/// spans the `silhouette` (what is not table) along the closing line.
+/// spans the pixels `silhouette` says are not table along the closing line (asked only
+/// there, so the whole view is never classified).
 pub fn choose(
     maps: &MapSet,
     spec: &CropSpec,
     region: &[bool],
-    silhouette: &[bool],
+    silhouette: &dyn Fn(usize) -> bool,
     view: &RgbdView,
     gaze: &GazeInImage,
     cfg: &FusionConfig,
@@ -703,7 +700,7 @@ mod tests {
                 v: spec.cy,
                 sigma_px: 8.0,
             };
-            let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
+            let c = choose(&m, &spec, &region, &|i| region[i], &view, &gaze, &cfg).unwrap();
             let (x, _) = spec.to_crop(c.rect.x, c.rect.y);
             assert!((x - want).abs() < 1.5, "gaze at {gu}: chose {x}");
         }
@@ -717,7 +714,7 @@ mod tests {
             sigma_px: 8.0,
         };
         assert!(matches!(
-            choose(&none, &spec, &region, &region, &view, &gaze, &cfg),
+            choose(&none, &spec, &region, &|i| region[i], &view, &gaze, &cfg),
             Err(FusionError::NoGrasp { .. })
         ));
     }
@@ -761,16 +758,16 @@ mod tests {
                 m.quality[(31 + dy) * n + 31 + dx] = 0.9;
             }
         }
-        let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &|i| region[i], &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Model);
         // ... is kept; along x (wrong for this box, but confident) is kept too.
         m.cos2 = vec![0.9; n * n];
-        let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &|i| region[i], &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Model);
         assert!(c.rect.angle_rad.abs() < 0.01);
         // No angle (the mean of conflicting labels): the shape decides, with clearance.
         m.cos2 = vec![0.05; n * n];
-        let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &|i| region[i], &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Shape);
         assert!(
             crate::grasp::rect::angle_between_lines(c.rect.angle_rad, std::f64::consts::FRAC_PI_2)
@@ -787,7 +784,7 @@ mod tests {
                 m.quality[(41 + dy) * n + 31 + dx] = 0.9;
             }
         }
-        let c = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
+        let c = choose(&m, &spec, &region, &|i| region[i], &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Shape);
         assert!((c.rect.y - k.cy).abs() < 2.0, "{} vs {}", c.rect.y, k.cy);
     }
@@ -865,7 +862,7 @@ mod tests {
             sigma_px: 8.0,
         };
         let region = surface_region(&view, &plane, &gaze, 30.0, &cfg).unwrap();
-        let sil = silhouette(&view, &plane, &cfg);
+        let sil = |i: usize| not_table(&view, &plane, &cfg, i);
         let n = 64;
         let spec = CropSpec::centred(k.cx.round(), k.cy.round() + 10.0, n);
         let mut m = MapSet {
@@ -882,7 +879,7 @@ mod tests {
             }
         }
         let px_m = 0.45 / k.fx;
-        let on_region = choose(&m, &spec, &region, &region, &view, &gaze, &cfg).unwrap();
+        let on_region = choose(&m, &spec, &region, &|i| region[i], &view, &gaze, &cfg).unwrap();
         let c = choose(&m, &spec, &region, &sil, &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Shape);
         assert!(

@@ -23,7 +23,7 @@ use crate::eye::tracker::{
     TrackerCalib,
 };
 use crate::fusion::{
-    choose, grasp_in_base, silhouette, support_plane, surface_region, AngleSource, Choice,
+    choose, grasp_in_base, not_table, support_plane, surface_region, AngleSource, Choice,
     FusionConfig, FusionError, GazeInImage, GraspInBase, RgbdView,
 };
 use crate::grasp::crop::{input, CropSpec};
@@ -36,9 +36,10 @@ use crate::math::Pose;
 use crate::robot::driver::{ArmDriver, DriverError};
 use crate::robot::kinematics::Chain;
 use crate::robot::motion::{
-    top_down, Grasp, Motion, MotionConfig, MotionError, PAD_LENGTH_M, PANDA_MAX_WIDTH_M,
-    TCP_TO_TIP_M,
+    pre_grasp, top_down_both, Grasp, Motion, MotionConfig, MotionError, PAD_LENGTH_M,
+    PANDA_MAX_WIDTH_M, TCP_TO_TIP_M,
 };
+use crate::robot::trajectory::cartesian_line;
 
 /// How far over the gripper's stroke a measured opening may be and still be the stroke.
 const WIDTH_ROUNDING_M: f64 = 0.001;
@@ -204,6 +205,8 @@ pub enum PipelineError {
     TooWide { width_m: f64, max_m: f64 },
     #[error("calibration: {0}")]
     Calibration(String),
+    #[error("the place looked at is not free table: a surface {height_m:.3} m above it")]
+    PlaceNotFree { height_m: f64 },
 }
 
 impl PipelineError {
@@ -220,6 +223,7 @@ impl PipelineError {
             PipelineError::Motion(MotionError::EmptyGrasp { .. }) => "missed: gripper closed empty",
             PipelineError::Motion(_) | PipelineError::TooWide { .. } => "motion error",
             PipelineError::Calibration(_) => "calibration failed",
+            PipelineError::PlaceNotFree { .. } => "place not free",
         }
     }
 }
@@ -377,6 +381,53 @@ impl<'m> Pipeline<'m> {
         Ok(())
     }
 
+    /// The top-down grasp at `centre` closing along `yaw`: the wrist turn nearer to
+    /// `reference`, unless only the other (half a turn away, the same grasp for a
+    /// two-finger hand) has a joint path for the approach, the straight descent and the
+    /// lift (near the base, the descent can take the first past joint 7's limits).
+    fn reachable_top_down(
+        &self,
+        centre: &Vector3<f64>,
+        yaw: f64,
+        reference: &Pose,
+        q: &[f64],
+        dt: f64,
+    ) -> Pose {
+        let m = &self.cfg.motion;
+        let line = |q0: &[f64], to: &Pose| {
+            cartesian_line(
+                &self.chain,
+                q0,
+                to,
+                m.cartesian_speed_mps,
+                m.speed_scale,
+                dt,
+                &m.ik,
+            )
+            .ok()
+            .and_then(|t| t.last().map(<[f64]>::to_vec))
+        };
+        let plans = |tcp: &Pose| {
+            let g = Grasp {
+                base_from_tcp: *tcp,
+                width_m: 0.0,
+            };
+            let q_pre = self
+                .chain
+                .inverse(&pre_grasp(&g, m.approach_height_m), q, &m.ik)
+                .ok()?;
+            let q_grasp = line(&q_pre, tcp)?;
+            line(
+                &q_grasp,
+                &(Translation3::new(0.0, 0.0, self.cfg.lift_m) * tcp),
+            )
+        };
+        let both = top_down_both(centre, yaw, reference);
+        both.into_iter()
+            .find(|t| plans(t).is_some())
+            .unwrap_or(both[0])
+    }
+
     /// The point cloud of one frame in the base frame.
     fn cloud(&self, f: &RgbdFrame, base_from_camera: &Pose) -> Vec<Point3<f64>> {
         let s = self.cfg.cloud_stride.max(1);
@@ -443,13 +494,14 @@ impl<'m> Pipeline<'m> {
     }
 
     /// One gaze-guided pick: overview, fixation, gaze point, grasp view, grasp, lift.
-    /// The log is filled as far as the pick got.
+    /// The log is filled as far as the pick got. What it returns lets [`Pipeline::place`]
+    /// put the object down.
     pub fn pick<R: ArmDriver + Sensors>(
         &self,
         rig: &mut R,
         log: &mut PickLog,
         observer: &mut dyn PickObserver,
-    ) -> Result<(), PipelineError> {
+    ) -> Result<Held, PipelineError> {
         // The table from above.
         let now = self.base_from_camera(rig)?;
         let overview = down_camera(&Point3::from(self.cfg.overview_camera_m), &now);
@@ -465,8 +517,13 @@ impl<'m> Pipeline<'m> {
         log.gaze_direction_base = Some(ray.direction.into_inner().into());
         log.gaze_sigma_deg = Some(ray.sigma_rad.to_degrees());
         let g = Instant::now();
+        // Within two standard deviations of the ray; where the camera sees nothing there
+        // (a thin shaft without depth, the stereo shadow beside an object, a miss by a
+        // hair), within three times that.
         let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
-        let (point, dist) = intersect_cloud(&ray.origin, &ray.direction, cone, &cloud)
+        let (point, dist) = [cone, 3.0 * cone]
+            .into_iter()
+            .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, &cloud))
             .ok_or(PipelineError::GazeOffScene)?;
         let intersect_ms = g.elapsed().as_secs_f64() * 1e3;
         log.gaze_point_base = Some(arr(&point));
@@ -541,7 +598,16 @@ impl<'m> Pipeline<'m> {
         };
         let fc = &self.cfg.fusion;
         let plane = support_plane(&view, fc.plane_tolerance_m, 7).ok_or(FusionError::NoPlane)?;
-        let region = surface_region(&view, &plane, &gaze, (3.0 * sigma_px).max(12.0), fc)?;
+        // The surface within three standard deviations of the gaze; where nothing stands
+        // off the table there (the gaze on a knife's flat blade, or just beside a thin
+        // object), within twice that.
+        let radius = (3.0 * sigma_px).max(12.0);
+        let region = match surface_region(&view, &plane, &gaze, radius, fc) {
+            Err(FusionError::NoSurface { .. }) => {
+                surface_region(&view, &plane, &gaze, 2.0 * radius, fc)?
+            }
+            r => r?,
+        };
         let Choice {
             rect,
             quality,
@@ -552,7 +618,7 @@ impl<'m> Pipeline<'m> {
             &set,
             &spec,
             &region,
-            &silhouette(&view, &plane, fc),
+            &|i| not_table(&view, &plane, fc, i),
             &view,
             &gaze,
             fc,
@@ -576,7 +642,7 @@ impl<'m> Pipeline<'m> {
             total: image_acquisition + preprocessing + gaze_estimation + detection,
         };
 
-        // Execute: fingertips a pad's length below the top, above the table. An opening
+        // Execute: fingertips a pad's length below the top, but clear of the table. An opening
         // capped at the stroke in pixels comes back a hair over it in metres (the depth
         // under the centre is not the plane's): within a millimetre it is the stroke.
         if grasp.width_m > PANDA_MAX_WIDTH_M + WIDTH_ROUNDING_M {
@@ -586,15 +652,17 @@ impl<'m> Pipeline<'m> {
             });
         }
         let [x, y, top] = grasp.surface_point_base;
-        let tip_z = (grasp.table_z_base + 0.0025).max(top - PAD_LENGTH_M);
+        let tip_z = (grasp.table_z_base + TIP_CLEARANCE_M).max(top - PAD_LENGTH_M);
         let reference = self
             .chain
             .forward(&rig.state().q)
             .map_err(|e| PipelineError::Motion(e.into()))?;
-        let tcp = top_down(
+        let tcp = self.reachable_top_down(
             &Vector3::new(x, y, tip_z + TCP_TO_TIP_M),
             grasp.yaw_rad,
             &reference,
+            &rig.state().q,
+            rig.control_period_s(),
         );
         let g = Grasp {
             base_from_tcp: tcp,
@@ -603,6 +671,109 @@ impl<'m> Pipeline<'m> {
         let mut m = Motion::new(rig, &self.chain, self.cfg.motion.clone());
         m.pick(&g)?;
         m.lift(self.cfg.lift_m)?;
+        Ok(Held {
+            base_from_tcp: g.base_from_tcp,
+            table_z_base: grasp.table_z_base,
+            overview: cloud,
+        })
+    }
+
+    /// Pick-and-place's second step: the user looks where the held object should go
+    /// (a second dwell-confirmed fixation); the gaze ray meets the table there, seen in
+    /// the pick's overview (the object in the hand would hide part of a new view); the
+    /// object goes down as it was held, the fingers open and the hand rises.
+    pub fn place<R: ArmDriver + Sensors>(
+        &self,
+        rig: &mut R,
+        held: &Held,
+        log: &mut PlaceLog,
+        observer: &mut dyn PickObserver,
+    ) -> Result<(), PipelineError> {
+        let mut fix = PickLog::default();
+        let fixed = self.fixate(rig, &mut fix, observer);
+        log.eye_frames = fix.eye_frames;
+        log.fixation_s = fix.fixation_s;
+        let (ray, ..) = fixed?;
+        let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
+        let hit = [cone, 3.0 * cone]
+            .into_iter()
+            .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, &held.overview));
+        let table = held.table_z_base;
+        // What the ray meets first: a surface standing off the table there (the median
+        // height of the overview within 1.5 cm of the hit: a grazing ray's hit on a noisy
+        // table at 0.75 m is a centimetre high, an object's top is not noise) is no place.
+        // Otherwise the spot is where the ray meets the table.
+        if let Some((p, _)) = hit {
+            let mut near: Vec<f64> = held
+                .overview
+                .iter()
+                .filter(|q| (q.xy() - p.xy()).norm() < 0.015)
+                .map(|q| q.z - table)
+                .collect();
+            near.sort_by(f64::total_cmp);
+            let height = near.get(near.len() / 2).copied().unwrap_or(p.z - table);
+            if height > PLACE_FREE_HEIGHT_M {
+                log.place_point_base = Some(arr(&p));
+                return Err(PipelineError::PlaceNotFree { height_m: height });
+            }
+        }
+        if ray.direction.z > -1e-3 {
+            return Err(PipelineError::GazeOffScene);
+        }
+        let t = (table - ray.origin.z) / ray.direction.z;
+        let point = ray.origin + ray.direction.into_inner() * t;
+        log.place_point_base = Some(arr(&point));
+        observer.gaze_point(&ray, &point);
+        // The TCP as it was at the grasp, moved over the spot, the object a few
+        // millimetres above the table when the fingers open.
+        let y = held.base_from_tcp.rotation * Vector3::y();
+        let centre = Vector3::new(
+            point.x,
+            point.y,
+            held.base_from_tcp.translation.z + PLACE_RELEASE_HEIGHT_M,
+        );
+        let reference = held.base_from_tcp;
+        let q = rig.state().q;
+        let tcp = self.reachable_top_down(
+            &centre,
+            y.y.atan2(y.x),
+            &reference,
+            &q,
+            rig.control_period_s(),
+        );
+        let mut m = Motion::new(rig, &self.chain, self.cfg.motion.clone());
+        m.place(&tcp)?;
         Ok(())
     }
 }
+
+/// What [`Pipeline::pick`] leaves for [`Pipeline::place`]: how the object is held and
+/// the table it came from.
+#[derive(Clone, Debug)]
+pub struct Held {
+    /// The TCP at the grasp, base frame.
+    pub base_from_tcp: Pose,
+    /// The table's height under the grasp (base z).
+    pub table_z_base: f64,
+    /// The overview's point cloud (base frame), taken before the pick.
+    pub overview: Vec<Point3<f64>>,
+}
+
+/// What the pipeline saw and decided in a place.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct PlaceLog {
+    pub eye_frames: usize,
+    pub fixation_s: Option<f64>,
+    /// Where the gaze ray met the scene (base frame).
+    pub place_point_base: Option<[f64; 3]>,
+}
+
+/// The fingertips' height above the table for objects lower than a finger pad. A
+/// hexagonal pencil's widest edges are 3 mm up: at 2.5 mm the pads met them with their
+/// lower edge and pushed it away or rode over it in a fifth of the trials.
+pub const TIP_CLEARANCE_M: f64 = 0.0012;
+
+/// A place spot whose surface stands more than this above the table is not free.
+pub const PLACE_FREE_HEIGHT_M: f64 = 0.01;
+/// The held object is let go this far above where it was taken from the table.
+pub const PLACE_RELEASE_HEIGHT_M: f64 = 0.004;

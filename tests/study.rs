@@ -1,7 +1,7 @@
 //! The gaze-guided study end to end through the command line: the reduced regression
 //! study of `headless/regression.toml` meets its bounds; two shards merged equal the
-//! unsharded trials; a rerun resumes (also after a torn row); bad input fails before
-//! any trial runs.
+//! unsharded trials; a rerun resumes (also after a torn row); pick and place puts the
+//! object where the user looks next; bad input fails before any trial runs.
 
 mod common;
 use common::gazegrasp;
@@ -27,6 +27,11 @@ struct Bounds {
     min_detected_rate: f64,
     min_grasp_rate: Option<f64>,
     max_gaze_point_error_m: f64,
+}
+
+fn regression() -> Regression {
+    toml::from_str(&std::fs::read_to_string("headless/regression.toml").expect("regression file"))
+        .expect("regression file parses")
 }
 
 fn study(out: &Path, reg: &Regression, objects: &str, extra: &[&str]) {
@@ -58,10 +63,7 @@ fn study(out: &Path, reg: &Regression, objects: &str, extra: &[&str]) {
 
 #[test]
 fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
-    let reg: Regression = toml::from_str(
-        &std::fs::read_to_string("headless/regression.toml").expect("regression file"),
-    )
-    .expect("regression file parses");
+    let reg = regression();
     let d = tmp("reduced");
     let full = d.join("full");
     study(&full, &reg, &reg.objects.join(","), &[]);
@@ -165,6 +167,35 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
     for r in &rows {
         assert_eq!(by_id(r.trial), r.outcome(), "trial {}", r.trial);
     }
+}
+
+#[test]
+fn pick_and_place_puts_the_object_where_the_user_looks_next() {
+    let reg = regression();
+    let out = tmp("place");
+    study(&out, &reg, "staples_box", &["--place"]);
+    let rows = read_rows(&out.join("results.jsonl")).expect("rows");
+    let report: Report = serde_json::from_str(
+        &std::fs::read_to_string(out.join("report.json")).expect("report.json"),
+    )
+    .expect("report parses");
+    for r in &rows {
+        eprintln!(
+            "trial {}: grasped {} placed {:?} {:?} {:?} error {:?}",
+            r.trial, r.grasped, r.placed, r.place_failure, r.place_failure_detail, r.place_error_m
+        );
+        // A place is tried after every held grasp, and only then.
+        assert_eq!(r.placed.is_some(), r.grasped, "{r:?}");
+        assert_eq!(r.placed == Some(false), r.place_failure.is_some(), "{r:?}");
+        if r.placed == Some(true) {
+            assert!(r.place_error_m.expect("error") <= 0.05, "{r:?}");
+        }
+    }
+    let placed = rows.iter().filter(|r| r.placed == Some(true)).count();
+    assert!(placed >= 1, "no trial placed its object");
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+    assert!(md.contains("Pick and place"), "{md}");
+    assert!(report.per_object[0].placed == Some(placed));
 }
 
 fn rejects(args: &[&str], needles: &[&str]) {

@@ -20,7 +20,7 @@ use crate::eval::scripted::PickCriteria;
 use crate::eval::simrig::SimRig;
 use crate::eval::user::{SimUser, UserConfig};
 use crate::grasp::GraspFormer;
-use crate::pipeline::{Calibration, Latency, PickLog, Pipeline, PipelineConfig};
+use crate::pipeline::{Calibration, Latency, PickLog, Pipeline, PipelineConfig, PlaceLog};
 use crate::render::rig::Rig;
 use crate::render::Renderer;
 use crate::rng::Rng;
@@ -108,6 +108,11 @@ pub struct StudyOptions {
     /// Extra GraspFormer configs whose forward time goes into the latency table
     /// (random weights; the shipped model is timed in every trial).
     pub latency_configs: Vec<String>,
+    /// Pick and place: after the grasp is judged, the user looks at a free spot and the
+    /// object is put down there. (Left out of the config hash when off, so pick-only
+    /// folders keep their hash.)
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub place: bool,
 }
 
 impl Default for StudyOptions {
@@ -120,6 +125,7 @@ impl Default for StudyOptions {
             pipeline: PipelineConfig::default(),
             user: UserConfig::default(),
             latency_configs: Vec::new(),
+            place: false,
         }
     }
 }
@@ -147,7 +153,25 @@ pub struct TrialRow {
     pub sim_time_s: f64,
     pub latency_ms: Latency,
     pub log: PickLog,
+    /// Pick and place only (after a grasp): whether the object rests on the table,
+    /// released, its held point within [`PLACE_TOLERANCE_M`] of the spot the user looked at.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub placed: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_failure: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_failure_detail: Option<String>,
+    /// Distance (table plane) from the point of the object that was between the fingers
+    /// to the spot the user looked at.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_error_m: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_log: Option<PlaceLog>,
 }
+
+/// A placed object's held point (between the fingers) is within this of the spot the
+/// user looked at (the gaze point's own error is about 2 cm).
+pub const PLACE_TOLERANCE_M: f64 = 0.05;
 
 impl TrialRow {
     /// The fields that must agree between runs of the same trial (not the timings).
@@ -157,7 +181,8 @@ impl TrialRow {
             "object": self.object, "distractors": self.distractors, "selected": self.selected,
             "detected": self.detected, "grasped": self.grasped, "failure": self.failure,
             "gaze_point": self.log.gaze_point_base, "rect": self.log.rect,
-            "lifted_m": self.lifted_m,
+            "lifted_m": self.lifted_m, "placed": self.placed,
+            "place_failure": self.place_failure,
         })
     }
 }
@@ -298,8 +323,8 @@ fn category_of(scene: &Scene, name: &str) -> String {
         .unwrap_or_default()
 }
 
-/// The centre of an object's bounding box (world), where the simulated user looks.
-fn object_centre(world: &SimWorld, i: usize) -> Point3<f64> {
+/// An object's bounding box (world).
+fn object_box(world: &SimWorld, i: usize) -> (Point3<f64>, Point3<f64>) {
     let body = &world.physics.bodies[world.objects[i].body];
     let mut lo = Point3::new(f64::MAX, f64::MAX, f64::MAX);
     let mut hi = Point3::new(f64::MIN, f64::MIN, f64::MIN);
@@ -310,6 +335,12 @@ fn object_centre(world: &SimWorld, i: usize) -> Point3<f64> {
             hi[k] = hi[k].max(a.maxs[k] as f64);
         }
     }
+    (lo, hi)
+}
+
+/// The centre of an object's bounding box (world), where the simulated user looks.
+fn object_centre(world: &SimWorld, i: usize) -> Point3<f64> {
+    let (lo, hi) = object_box(world, i);
     Point3::from((lo.coords + hi.coords) / 2.0)
 }
 
@@ -417,6 +448,11 @@ impl StudyContext {
         let names: Vec<String> = scene.objects.iter().map(|o| o.def.name.clone()).collect();
         let world = settled_world(&scene, &self.robot, &self.sim)?;
         let target = 0usize;
+        let spot = if self.opts.place {
+            place_spot(&self.scene, &world, target, spec.seed)
+        } else {
+            None
+        };
         let z0 = world.object_com(target).z;
         let mut user = SimUser::new(&self.rig, self.opts.user.clone(), self.opts.seed);
         user.reseed(spec.seed);
@@ -505,6 +541,7 @@ impl StudyContext {
         });
         let (mut failure, mut detail) = (None, None);
         let mut grasped = false;
+        let mut place = PlaceOutcome::default();
         match result {
             Err(e) => {
                 failure = Some(if log.rect.is_some() && !detected {
@@ -514,7 +551,7 @@ impl StudyContext {
                 });
                 detail = Some(e.to_string());
             }
-            Ok(()) => {
+            Ok(held) => {
                 let z_hold = rig.world().object_com(target).z;
                 let chain = Chain::panda_arm(&self.robot)?;
                 let held_ok = Motion::new(&mut rig, &chain, self.opts.pipeline.motion.clone())
@@ -560,6 +597,9 @@ impl StudyContext {
                     };
                     failure = Some(kind.to_owned());
                     detail = Some(why);
+                } else if self.opts.place {
+                    let motion = &self.opts.pipeline.motion;
+                    place = place_step(spot, &self.robot, motion, &mut rig, &pipeline, &held)?;
                 }
             }
         }
@@ -582,6 +622,11 @@ impl StudyContext {
             sim_time_s: w.time_s(),
             latency_ms: log.latency.clone(),
             log,
+            placed: place.placed,
+            place_failure: place.failure,
+            place_failure_detail: place.detail,
+            place_error_m: place.error_m,
+            place_log: place.log,
         };
         drop(rig);
         if let Some(r) = self.rrd.as_mut() {
@@ -589,6 +634,137 @@ impl StudyContext {
         }
         Ok(row)
     }
+}
+
+/// Pick and place's second step, after a held grasp: the user looks at a free spot on the
+/// table (their intent, from the truth), the pipeline puts the object down where it sees
+/// them look, and the truth judges where it came to rest.
+fn place_step(
+    spot: Option<Point3<f64>>,
+    robot: &RobotModel,
+    motion: &crate::robot::motion::MotionConfig,
+    rig: &mut SimRig,
+    pipeline: &Pipeline,
+    held: &crate::pipeline::Held,
+) -> Result<PlaceOutcome> {
+    let target = 0usize;
+    let Some(spot) = spot else {
+        return Ok(PlaceOutcome {
+            placed: Some(false),
+            failure: Some("no free spot".into()),
+            detail: Some("no free spot on the table for the place".into()),
+            ..PlaceOutcome::default()
+        });
+    };
+    // The point of the object between the fingers (object frame): it is what goes to
+    // the spot, wherever on the object the grasp is.
+    let chain = Chain::panda_arm(robot)?;
+    let tcp = {
+        let w = rig.world();
+        w.world_from_base * chain.forward(&w.arm_state().0)?
+    };
+    let held_point =
+        rig.world().object_pose(target).inverse() * Point3::from(tcp.translation.vector);
+    rig.user.look(&[(spot, f64::INFINITY)]);
+    let mut log = PlaceLog::default();
+    let r = pipeline.place(rig, held, &mut log, &mut crate::pipeline::NoObserver);
+    // Let the object come to rest.
+    let settled = Motion::new(rig, &chain, motion.clone()).hold(0.5);
+    let w = rig.world();
+    let c = w.contacts(target);
+    let error_m = ((w.object_pose(target) * held_point).xy() - spot.xy()).norm();
+    let (failure, detail) = match (r, settled) {
+        (Err(e), _) => (Some(e.kind().to_owned()), Some(e.to_string())),
+        (Ok(()), Err(e)) => (Some("motion error".to_owned()), Some(e.to_string())),
+        (Ok(()), Ok(())) => {
+            if c.left_finger_n > 0.0 || c.right_finger_n > 0.0 {
+                (
+                    Some("not released".to_owned()),
+                    Some(format!(
+                        "finger forces {:.2} N, {:.2} N",
+                        c.left_finger_n, c.right_finger_n
+                    )),
+                )
+            } else if c.table_n <= 0.0 {
+                (
+                    Some("not on the table".to_owned()),
+                    Some("the object does not touch the table".to_owned()),
+                )
+            } else if error_m > PLACE_TOLERANCE_M {
+                (
+                    Some("placed off target".to_owned()),
+                    Some(format!("{error_m:.3} m from the spot looked at")),
+                )
+            } else {
+                (None, None)
+            }
+        }
+    };
+    Ok(PlaceOutcome {
+        placed: Some(failure.is_none()),
+        failure,
+        detail,
+        error_m: Some(error_m),
+        log: Some(log),
+    })
+}
+
+/// A trial's place step, as it goes into its row.
+#[derive(Default)]
+struct PlaceOutcome {
+    placed: Option<bool>,
+    failure: Option<String>,
+    detail: Option<String>,
+    error_m: Option<f64>,
+    log: Option<PlaceLog>,
+}
+
+/// A free spot on the table (world frame) for putting object `target` down, chosen in
+/// the trial's starting world (the pipeline's overview shows that table): in the scene's
+/// placement region; the object, set down there as it lies now, 1.5 cm clear of every
+/// other object's box; the spot itself 2 cm clear of the object's own box (which the
+/// overview shows occupied); and in the user's view, not behind an object (its own
+/// included: the overview has it where it was).
+fn place_spot(scene: &Scene, world: &SimWorld, target: usize, seed: u64) -> Option<Point3<f64>> {
+    let p = &scene.file.placement;
+    let mut rng = Rng::derive(seed, 3);
+    let boxes: Vec<_> = (0..world.objects.len())
+        .map(|i| object_box(world, i))
+        .collect();
+    let own = boxes[target];
+    let half = 0.5 * (own.1.xy() - own.0.xy());
+    let gap = |(lo, hi): &(Point3<f64>, Point3<f64>), x: f64, y: f64| {
+        nalgebra::Vector2::new(
+            (lo.x - x).max(x - hi.x).max(0.0),
+            (lo.y - y).max(y - hi.y).max(0.0),
+        )
+        .norm()
+    };
+    let head = Point3::from(scene.file.user.head.xyz);
+    let z = scene.file.table.top_z;
+    (0..1000).find_map(|_| {
+        let x = p.region_min[0] + rng.f64() * (p.region_max[0] - p.region_min[0]);
+        let y = p.region_min[1] + rng.f64() * (p.region_max[1] - p.region_min[1]);
+        let spot = Point3::new(x, y, z);
+        let room = boxes.iter().enumerate().all(|(i, (lo, hi))| {
+            if i == target {
+                return gap(&own, x, y) >= 0.02;
+            }
+            // The footprint moved to the spot, against this box grown by it.
+            let lo = Point3::new(lo.x - half.x, lo.y - half.y, lo.z);
+            let hi = Point3::new(hi.x + half.x, hi.y + half.y, hi.z);
+            gap(&(lo, hi), x, y) >= 0.015
+        });
+        let seen = (1..100).all(|k| {
+            let q = head + (spot - head) * (k as f64 / 100.0);
+            boxes.iter().all(|(lo, hi)| {
+                !(lo.x - 0.005..=hi.x + 0.005).contains(&q.x)
+                    || !(lo.y - 0.005..=hi.y + 0.005).contains(&q.y)
+                    || !(lo.z..=hi.z + 0.005).contains(&q.z)
+            })
+        });
+        (room && seen).then_some(spot)
+    })
 }
 
 /// Rows of a `results.jsonl`; a torn last line (an interrupted write) is dropped.
@@ -627,6 +803,9 @@ pub struct ObjectStats {
     pub trials: usize,
     pub detected: usize,
     pub grasped: usize,
+    /// Pick and place: trials whose object was put down on the spot looked at.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub placed: Option<usize>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -634,6 +813,9 @@ pub struct CategoryStats {
     pub trials: usize,
     pub detected_rate: f64,
     pub grasp_rate: f64,
+    /// Pick and place: placed over all trials (the whole task done).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub place_rate: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -691,6 +873,7 @@ pub fn report(
                     trials: 0,
                     detected: 0,
                     grasped: 0,
+                    placed: None,
                 });
                 per_object.len() - 1
             }
@@ -699,6 +882,9 @@ pub fn report(
         o.trials += 1;
         o.detected += r.detected as usize;
         o.grasped += r.grasped as usize;
+        if let Some(p) = r.placed {
+            *o.placed.get_or_insert(0) += p as usize;
+        }
     }
     let mut per_category = BTreeMap::new();
     for cat in ["seen", "familiar", "unseen"] {
@@ -713,6 +899,10 @@ pub fn report(
                 trials: rs.len(),
                 detected_rate: rs.iter().filter(|r| r.detected).count() as f64 / n,
                 grasp_rate: rs.iter().filter(|r| r.grasped).count() as f64 / n,
+                place_rate: rs
+                    .iter()
+                    .any(|r| r.placed.is_some())
+                    .then(|| rs.iter().filter(|r| r.placed == Some(true)).count() as f64 / n),
             },
         );
     }
@@ -720,6 +910,9 @@ pub fn report(
     for r in rows {
         if let Some(f) = &r.failure {
             *failures.entry(f.clone()).or_insert(0) += 1;
+        }
+        if let Some(f) = &r.place_failure {
+            *failures.entry(format!("place: {f}")).or_insert(0) += 1;
         }
     }
     let timed: Vec<&Latency> = rows
@@ -802,6 +995,28 @@ pub fn markdown(r: &Report) -> String {
                 100.0 * c.grasp_rate,
                 100.0 * pd,
                 100.0 * pg
+            );
+        }
+    }
+    if r.per_category.values().any(|c| c.place_rate.is_some()) {
+        s += "\n## Pick and place\n\nThe point of the object between the fingers put down within 5 cm of the spot the user looked at next, released on the table.\n\n| object | category | grasped | placed |\n|---|---|---|---|\n";
+        for o in &r.per_object {
+            s += &format!(
+                "| {} | {} | {}/{} | {}/{} |\n",
+                o.name,
+                o.category,
+                o.grasped,
+                o.trials,
+                o.placed.unwrap_or(0),
+                o.trials
+            );
+        }
+        s += "\n| category | grasped | placed |\n|---|---|---|\n";
+        for (cat, c) in &r.per_category {
+            s += &format!(
+                "| {cat} | {:.1}% | {:.1}% |\n",
+                100.0 * c.grasp_rate,
+                100.0 * c.place_rate.unwrap_or(0.0)
             );
         }
     }

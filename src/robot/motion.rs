@@ -284,6 +284,17 @@ pub const PAD_HALF_WIDTH_M: f64 = 0.008;
 /// y along the closing direction, with the sign of y that keeps the wrist nearer to the
 /// orientation `reference` (e.g. the TCP at the arm's current joints).
 pub fn top_down(centre_base: &nalgebra::Vector3<f64>, yaw: f64, reference: &Pose) -> Pose {
+    top_down_both(centre_base, yaw, reference)[0]
+}
+
+/// Both top-down TCP poses that close along `yaw` (the hand turned by half a turn closes
+/// on the same line), the one nearer to `reference` first. Where the wrist cannot turn
+/// to the first (joint 7's limits), the second is the same grasp.
+pub fn top_down_both(
+    centre_base: &nalgebra::Vector3<f64>,
+    yaw: f64,
+    reference: &Pose,
+) -> [Pose; 2] {
     use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
     let d = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
     let [a, b] = [d, -d].map(|y| {
@@ -295,8 +306,8 @@ pub fn top_down(centre_base: &nalgebra::Vector3<f64>, yaw: f64, reference: &Pose
         Pose::from_parts((*centre_base).into(), r)
     });
     if a.rotation.angle_to(&reference.rotation) <= b.rotation.angle_to(&reference.rotation) {
-        a
+        [a, b]
     } else {
-        b
+        [b, a]
     }
 }
