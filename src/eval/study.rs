@@ -599,7 +599,15 @@ impl StudyContext {
                     detail = Some(why);
                 } else if self.opts.place {
                     let motion = &self.opts.pipeline.motion;
-                    place = place_step(spot, &self.robot, motion, &mut rig, &pipeline, &held)?;
+                    place = place_step(
+                        spot,
+                        &self.robot,
+                        motion,
+                        &mut rig,
+                        &pipeline,
+                        &held,
+                        observer,
+                    )?;
                 }
             }
         }
@@ -646,6 +654,7 @@ fn place_step(
     rig: &mut SimRig,
     pipeline: &Pipeline,
     held: &crate::pipeline::Held,
+    observer: &mut dyn crate::pipeline::PickObserver,
 ) -> Result<PlaceOutcome> {
     let target = 0usize;
     let Some(spot) = spot else {
@@ -667,7 +676,7 @@ fn place_step(
         rig.world().object_pose(target).inverse() * Point3::from(tcp.translation.vector);
     rig.user.look(&[(spot, f64::INFINITY)]);
     let mut log = PlaceLog::default();
-    let r = pipeline.place(rig, held, &mut log, &mut crate::pipeline::NoObserver);
+    let r = pipeline.place(rig, held, &mut log, observer);
     // Let the object come to rest.
     let settled = Motion::new(rig, &chain, motion.clone()).hold(0.5);
     let w = rig.world();
