@@ -284,6 +284,16 @@ fn arr(p: &Point3<f64>) -> [f64; 3] {
     [p.x, p.y, p.z]
 }
 
+/// Where a gaze ray first meets a cloud: within two standard deviations of the ray; where
+/// the camera sees nothing there (a thin shaft without depth, the stereo shadow beside an
+/// object, a miss by a hair), within three times that.
+fn gaze_hit(ray: &GazeRay, cloud: &[Point3<f64>]) -> Option<(Point3<f64>, f64)> {
+    let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
+    [cone, 3.0 * cone]
+        .into_iter()
+        .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, cloud))
+}
+
 /// A camera at `centre` looking straight down (optical z along base -z), its image x
 /// the horizontal part of `current`'s, so the wrist turns as little as it can.
 fn down_camera(centre: &Point3<f64>, current: &Pose) -> Pose {
@@ -384,12 +394,14 @@ impl<'m> Pipeline<'m> {
     /// The top-down grasp at `centre` closing along `yaw`: the wrist turn nearer to
     /// `reference`, unless only the other (half a turn away, the same grasp for a
     /// two-finger hand) has a joint path for the approach, the straight descent and the
-    /// lift (near the base, the descent can take the first past joint 7's limits).
+    /// rise of `rise_m` after it (near the base, the descent can take the first past
+    /// joint 7's limits).
     fn reachable_top_down(
         &self,
         centre: &Vector3<f64>,
         yaw: f64,
         reference: &Pose,
+        rise_m: f64,
         q: &[f64],
         dt: f64,
     ) -> Pose {
@@ -417,10 +429,7 @@ impl<'m> Pipeline<'m> {
                 .inverse(&pre_grasp(&g, m.approach_height_m), q, &m.ik)
                 .ok()?;
             let q_grasp = line(&q_pre, tcp)?;
-            line(
-                &q_grasp,
-                &(Translation3::new(0.0, 0.0, self.cfg.lift_m) * tcp),
-            )
+            line(&q_grasp, &(Translation3::new(0.0, 0.0, rise_m) * tcp))
         };
         let both = top_down_both(centre, yaw, reference);
         both.into_iter()
@@ -517,14 +526,7 @@ impl<'m> Pipeline<'m> {
         log.gaze_direction_base = Some(ray.direction.into_inner().into());
         log.gaze_sigma_deg = Some(ray.sigma_rad.to_degrees());
         let g = Instant::now();
-        // Within two standard deviations of the ray; where the camera sees nothing there
-        // (a thin shaft without depth, the stereo shadow beside an object, a miss by a
-        // hair), within three times that.
-        let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
-        let (point, dist) = [cone, 3.0 * cone]
-            .into_iter()
-            .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, &cloud))
-            .ok_or(PipelineError::GazeOffScene)?;
+        let (point, dist) = gaze_hit(&ray, &cloud).ok_or(PipelineError::GazeOffScene)?;
         let intersect_ms = g.elapsed().as_secs_f64() * 1e3;
         log.gaze_point_base = Some(arr(&point));
         observer.gaze_point(&ray, &point);
@@ -653,15 +655,17 @@ impl<'m> Pipeline<'m> {
         }
         let [x, y, top] = grasp.surface_point_base;
         let tip_z = (grasp.table_z_base + TIP_CLEARANCE_M).max(top - PAD_LENGTH_M);
+        let q = rig.state().q;
         let reference = self
             .chain
-            .forward(&rig.state().q)
+            .forward(&q)
             .map_err(|e| PipelineError::Motion(e.into()))?;
         let tcp = self.reachable_top_down(
             &Vector3::new(x, y, tip_z + TCP_TO_TIP_M),
             grasp.yaw_rad,
             &reference,
-            &rig.state().q,
+            self.cfg.lift_m,
+            &q,
             rig.control_period_s(),
         );
         let g = Grasp {
@@ -694,10 +698,7 @@ impl<'m> Pipeline<'m> {
         log.eye_frames = fix.eye_frames;
         log.fixation_s = fix.fixation_s;
         let (ray, ..) = fixed?;
-        let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
-        let hit = [cone, 3.0 * cone]
-            .into_iter()
-            .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, &held.overview));
+        let hit = gaze_hit(&ray, &held.overview);
         let table = held.table_z_base;
         // What the ray meets first: a surface standing off the table there (the median
         // height of the overview within 1.5 cm of the hit: a grazing ray's hit on a noisy
@@ -734,10 +735,12 @@ impl<'m> Pipeline<'m> {
         );
         let reference = held.base_from_tcp;
         let q = rig.state().q;
+        // Motion::place retreats by the approach height after letting go.
         let tcp = self.reachable_top_down(
             &centre,
             y.y.atan2(y.x),
             &reference,
+            self.cfg.motion.approach_height_m,
             &q,
             rig.control_period_s(),
         );
@@ -770,7 +773,8 @@ pub struct PlaceLog {
 
 /// The fingertips' height above the table for objects lower than a finger pad. A
 /// hexagonal pencil's widest edges are 3 mm up: at 2.5 mm the pads met them with their
-/// lower edge and pushed it away or rode over it in a fifth of the trials.
+/// lower edge and squeezed it into the table or rode over it (4 of a study's 15 pencil
+/// trials).
 pub const TIP_CLEARANCE_M: f64 = 0.0012;
 
 /// A place spot whose surface stands more than this above the table is not free.

@@ -599,15 +599,7 @@ impl StudyContext {
                     detail = Some(why);
                 } else if self.opts.place {
                     let motion = &self.opts.pipeline.motion;
-                    place = place_step(
-                        spot,
-                        &self.robot,
-                        motion,
-                        &mut rig,
-                        &pipeline,
-                        &held,
-                        observer,
-                    )?;
+                    place = place_step(spot, motion, &mut rig, &pipeline, &held, observer)?;
                 }
             }
         }
@@ -649,7 +641,6 @@ impl StudyContext {
 /// them look, and the truth judges where it came to rest.
 fn place_step(
     spot: Option<Point3<f64>>,
-    robot: &RobotModel,
     motion: &crate::robot::motion::MotionConfig,
     rig: &mut SimRig,
     pipeline: &Pipeline,
@@ -667,7 +658,7 @@ fn place_step(
     };
     // The point of the object between the fingers (object frame): it is what goes to
     // the spot, wherever on the object the grasp is.
-    let chain = Chain::panda_arm(robot)?;
+    let chain = &pipeline.chain;
     let tcp = {
         let w = rig.world();
         w.world_from_base * chain.forward(&w.arm_state().0)?
@@ -678,7 +669,7 @@ fn place_step(
     let mut log = PlaceLog::default();
     let r = pipeline.place(rig, held, &mut log, observer);
     // Let the object come to rest.
-    let settled = Motion::new(rig, &chain, motion.clone()).hold(0.5);
+    let settled = Motion::new(rig, chain, motion.clone()).hold(0.5);
     let w = rig.world();
     let c = w.contacts(target);
     let error_m = ((w.object_pose(target) * held_point).xy() - spot.xy()).norm();
@@ -1021,7 +1012,10 @@ pub fn markdown(r: &Report) -> String {
             );
         }
         s += "\n| category | grasped | placed |\n|---|---|---|\n";
-        for (cat, c) in &r.per_category {
+        for (cat, c) in PAPER_CATEGORIES
+            .iter()
+            .filter_map(|(cat, ..)| Some((cat, r.per_category.get(*cat)?)))
+        {
             s += &format!(
                 "| {cat} | {:.1}% | {:.1}% |\n",
                 100.0 * c.grasp_rate,
