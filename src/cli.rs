@@ -320,6 +320,10 @@ enum BenchWhat {
         /// Only these configs (comma-separated).
         #[arg(long, value_delimiter = ',')]
         configs: Vec<String>,
+        /// Also time these trained weights (a row with weights "trained"); the shipped
+        /// model when present and none is given.
+        #[arg(long)]
+        model: Option<PathBuf>,
     },
 }
 
@@ -821,6 +825,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                     json,
                     runs,
                     configs,
+                    model,
                 },
         } => {
             check_output(json.as_deref())?;
@@ -843,7 +848,13 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                     );
                 }
             }
-            let r = crate::eval::bench::grasp(&configs, runs)?;
+            // The shipped weights are timed when they are there; weights asked for by
+            // name must be.
+            let model = match model {
+                Some(m) => Some(m),
+                None => Some(PathBuf::from(DEFAULT_MODEL)).filter(|p| p.exists()),
+            };
+            let r = crate::eval::bench::grasp(&configs, model.as_deref(), runs)?;
             println!("{}", serde_json::to_string_pretty(&r)?);
             if let Some(p) = json {
                 crate::io::write_json(&p, &r)?;

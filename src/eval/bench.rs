@@ -7,6 +7,7 @@ use crate::robot::trajectory::joint_move;
 use crate::scene::Scene;
 use crate::sim::{SimArm, SimConfig, SimWorld};
 use serde::Serialize;
+use std::path::Path;
 
 #[derive(Debug, Serialize)]
 pub struct PhysicsBench {
@@ -155,6 +156,8 @@ pub fn render(scene: &Scene, model: RobotModel, frames: usize) -> anyhow::Result
 pub struct GraspBenchRow {
     pub config: String,
     pub input: String,
+    /// "random" (freshly initialised) or the trained weights' file.
+    pub weights: String,
     pub parameters: usize,
     pub forward_ms_median: f64,
     pub forward_ms_min: f64,
@@ -163,6 +166,51 @@ pub struct GraspBenchRow {
     /// The paper's GPU latency of the same backbone size, where it gives one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub paper_gpu_ms: Option<f64>,
+}
+
+/// The forward time of one model at 224x224, batch 1, on a fixed random input.
+fn time_forward(
+    m: &crate::grasp::GraspFormer,
+    weights: &str,
+    parameters: usize,
+    runs: usize,
+) -> anyhow::Result<GraspBenchRow> {
+    use candle_core::{Device, Tensor};
+    let input = m.config.input;
+    let x = Tensor::randn(0f32, 1.0, (1, input.channels(), 224, 224), &Device::Cpu)?;
+    for _ in 0..2 {
+        m.predict(&x)?;
+    }
+    let mut ms = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let t = std::time::Instant::now();
+        let maps = m.predict(&x)?;
+        // Reading one value forces the whole graph on any device.
+        maps.quality.flatten_all()?.get(0)?.to_scalar::<f32>()?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    ms.sort_by(f64::total_cmp);
+    let name = m.config.name.clone();
+    eprintln!(
+        "bench grasp: {name} {} ({weights}) {:.1} ms",
+        input.name(),
+        ms[ms.len() / 2]
+    );
+    Ok(GraspBenchRow {
+        paper_gpu_ms: match name.as_str() {
+            "tiny" => Some(47.0),
+            "small" => Some(56.0),
+            "base" => Some(88.0),
+            _ => None,
+        },
+        config: name,
+        input: input.name().into(),
+        weights: weights.into(),
+        parameters,
+        forward_ms_median: ms[ms.len() / 2],
+        forward_ms_min: ms[0],
+        peak_rss_mb: peak_rss_mb(),
+    })
 }
 
 #[derive(Debug, Serialize)]
@@ -186,10 +234,16 @@ pub fn peak_rss_mb() -> f64 {
         .unwrap_or(0.0)
 }
 
-/// Forward time of randomly initialised models at 224x224, batch 1, on the CPU.
-pub fn grasp(configs: &[String], runs: usize) -> anyhow::Result<GraspBench> {
+/// Forward time of randomly initialised models at 224x224, batch 1, on the CPU, and of
+/// trained weights where given (their activations, unlike random ones', are those the
+/// pipeline runs into).
+pub fn grasp(
+    configs: &[String],
+    trained: Option<&Path>,
+    runs: usize,
+) -> anyhow::Result<GraspBench> {
     use crate::grasp::{GraspFormer, GraspFormerConfig, InputKind};
-    use candle_core::{Device, Tensor};
+    use candle_core::Device;
     let dev = Device::Cpu;
     let mut rows = Vec::new();
     for name in configs {
@@ -199,39 +253,21 @@ pub fn grasp(configs: &[String], runs: usize) -> anyhow::Result<GraspBench> {
             let vm = candle_nn::VarMap::new();
             let m = GraspFormer::init(&cfg, &vm, &dev)?;
             let parameters = vm.all_vars().iter().map(|v| v.elem_count()).sum();
-            let x = Tensor::randn(0f32, 1.0, (1, input.channels(), 224, 224), &dev)?;
-            for _ in 0..2 {
-                m.predict(&x)?;
-            }
-            let mut ms = Vec::with_capacity(runs);
-            for _ in 0..runs {
-                let t = std::time::Instant::now();
-                let maps = m.predict(&x)?;
-                // Reading one value forces the whole graph on any device.
-                maps.quality.flatten_all()?.get(0)?.to_scalar::<f32>()?;
-                ms.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-            ms.sort_by(f64::total_cmp);
-            rows.push(GraspBenchRow {
-                config: name.clone(),
-                input: input.name().into(),
-                parameters,
-                forward_ms_median: ms[ms.len() / 2],
-                forward_ms_min: ms[0],
-                peak_rss_mb: peak_rss_mb(),
-                paper_gpu_ms: match name.as_str() {
-                    "tiny" => Some(47.0),
-                    "small" => Some(56.0),
-                    "base" => Some(88.0),
-                    _ => None,
-                },
-            });
-            eprintln!(
-                "bench grasp: {name} {} {:.1} ms",
-                input.name(),
-                ms[ms.len() / 2]
-            );
+            rows.push(time_forward(&m, "random", parameters, runs)?);
         }
+    }
+    if let Some(path) = trained {
+        let m = GraspFormer::load(path, &dev)?;
+        // The same config freshly made has the same parameters.
+        let vm = candle_nn::VarMap::new();
+        GraspFormer::init(&m.config, &vm, &dev)?;
+        let parameters = vm.all_vars().iter().map(|v| v.elem_count()).sum();
+        rows.push(time_forward(
+            &m,
+            &path.display().to_string(),
+            parameters,
+            runs,
+        )?);
     }
     Ok(GraspBench {
         size: 224,

@@ -8,7 +8,7 @@
 //! multiple of the window are zero-padded for the attention, as in the reference; a stage
 //! smaller than the window attends over the whole stage without a shift.
 
-use candle_core::{DType, Device, Result, Tensor, D};
+use candle_core::{Device, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 use super::config::GraspFormerConfig;
@@ -33,9 +33,16 @@ pub fn window_reverse(windows: &Tensor, ws: usize, b: usize, h: usize, w: usize)
         .reshape((b, h, w, c))
 }
 
+/// The mask's value for token pairs that may not attend to each other. The reference's
+/// -100 leaves their softmax weights near e^-100, subnormal in f32, and every product with
+/// them then takes the CPU's slow path (the shifted blocks' attention-times-values ran 30x
+/// slower than the unshifted ones'); at -1e4 they are exactly zero. Both are zero to
+/// f32's precision in the result.
+pub const MASKED: f32 = -1e4;
+
 /// The additive attention mask of the shifted windows on an `h x w` (padded) map:
 /// `(windows, ws*ws, ws*ws)`, 0 where two tokens come from the same region of the unshifted
-/// map and -100 where the cyclic shift brought them together from opposite edges.
+/// map and [`MASKED`] where the cyclic shift brought them together from opposite edges.
 pub fn shifted_window_mask(
     h: usize,
     w: usize,
@@ -43,7 +50,7 @@ pub fn shifted_window_mask(
     shift: usize,
     dev: &Device,
 ) -> Result<Tensor> {
-    let region = |i: usize, n: usize| -> u32 {
+    let region = |i: usize, n: usize| -> u8 {
         if i < n - ws {
             0
         } else if i < n - shift {
@@ -52,21 +59,21 @@ pub fn shifted_window_mask(
             2
         }
     };
-    let mut labels = vec![0u32; h * w];
-    for r in 0..h {
-        for c in 0..w {
-            labels[r * w + c] = region(r, h) * 3 + region(c, w);
+    let n = ws * ws;
+    let (nh, nw) = (h / ws, w / ws);
+    let mut mask = Vec::with_capacity(nh * nw * n * n);
+    let mut labels = vec![0u8; n];
+    for wr in 0..nh {
+        for wc in 0..nw {
+            for (t, l) in labels.iter_mut().enumerate() {
+                *l = region(wr * ws + t / ws, h) * 3 + region(wc * ws + t % ws, w);
+            }
+            for &li in &labels {
+                mask.extend(labels.iter().map(|&lj| if li == lj { 0.0 } else { MASKED }));
+            }
         }
     }
-    let img = Tensor::from_vec(labels, (1, h, w, 1), dev)?.to_dtype(DType::F32)?;
-    let win = window_partition(&img, ws)?.squeeze(D::Minus1)?; // (nw, n)
-    let n = ws * ws;
-    let a = win.unsqueeze(2)?.broadcast_as((win.dim(0)?, n, n))?;
-    let b = win.unsqueeze(1)?.broadcast_as((win.dim(0)?, n, n))?;
-    let same = a.eq(&b)?;
-    let zeros = Tensor::zeros((win.dim(0)?, n, n), DType::F32, dev)?;
-    let neg = Tensor::full(-100f32, (win.dim(0)?, n, n), dev)?;
-    same.where_cond(&zeros, &neg)
+    Tensor::from_vec(mask, (nh * nw, n, n), dev)
 }
 
 /// Index into the `(2*table_ws-1)^2` bias table for each pair of tokens in a `ws x ws`
@@ -158,13 +165,32 @@ impl WindowAttention {
             .reshape((n, n, self.num_heads))?
             .permute((2, 0, 1))?
             .contiguous()?;
-        // The bias repeated over the windows by a matrix product (see `repeat_rows`).
-        attn = (attn + repeat_rows(&bias, bw)?.reshape((bw, self.num_heads, n, n))?)?;
-        if let Some(mask) = mask {
-            let nw = mask.dim(0)?;
+        if train {
+            // The bias repeated over the windows by a matrix product (see `repeat_rows`).
+            attn = (attn + repeat_rows(&bias, bw)?.reshape((bw, self.num_heads, n, n))?)?;
+            if let Some(mask) = mask {
+                let nw = mask.dim(0)?;
+                attn = attn
+                    .reshape((bw / nw, nw, self.num_heads, n, n))?
+                    .broadcast_add(&mask.unsqueeze(1)?.unsqueeze(0)?)?
+                    .reshape((bw, self.num_heads, n, n))?;
+            }
+        } else {
+            // Inference: bias and mask made into one contiguous `(windows, heads, n, n)`
+            // term and added over the batch, whose broadcast is along the leading
+            // dimension only (a mask broadcast over the heads inside took candle's CPU
+            // backend 8 of a shifted block's 11 ms at the first stage).
+            let term = match mask {
+                Some(mask) => bias
+                    .unsqueeze(0)?
+                    .broadcast_add(&mask.unsqueeze(1)?)?
+                    .contiguous()?,
+                None => bias.unsqueeze(0)?,
+            };
+            let per = term.elem_count();
             attn = attn
-                .reshape((bw / nw, nw, self.num_heads, n, n))?
-                .broadcast_add(&mask.unsqueeze(1)?.unsqueeze(0)?)?
+                .reshape((bw * self.num_heads * n * n / per, per))?
+                .broadcast_add(&term.reshape((1, per))?)?
                 .reshape((bw, self.num_heads, n, n))?;
         }
         let attn = softmax_last_dim(&attn, train)?;
@@ -441,7 +467,7 @@ mod tests {
                             let wrapped = |p: usize, n: usize| p >= n - shift;
                             let ok = wrapped(ri, h) == wrapped(rj, h)
                                 && wrapped(ci, w) == wrapped(cj, w);
-                            let want = if ok { 0.0 } else { -100.0 };
+                            let want = if ok { 0.0 } else { MASKED };
                             assert_eq!(m[win][i][j], want, "h{h} w{w} window {win} tokens {i},{j}");
                         }
                     }
