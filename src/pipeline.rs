@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::Intrinsics;
 use crate::eye::gaze::Kappa;
 use crate::eye::image::Gray;
-use crate::eye::pupil::{detect, PupilConfig, PupilObs};
+use crate::eye::pupil::{detect_all, PupilConfig, PupilObs};
 use crate::eye::tracker::{
     estimate_eye, gaze_ray, intersect_cloud, FixationConfig, FixationFilter, GazeMode, GazeRay,
     TrackerCalib,
@@ -331,11 +331,7 @@ impl<'m> Pipeline<'m> {
 
     /// Detects pupils in one eye frame.
     fn observe(&self, frame: &EyeFrame) -> Vec<PupilObs> {
-        frame
-            .images
-            .iter()
-            .map(|g| detect(g, &self.cfg.pupil))
-            .collect()
+        detect_all(&frame.images, &self.cfg.pupil)
     }
 
     /// The user's calibration: fixating each target, per eye and mode, the optical axes

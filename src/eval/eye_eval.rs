@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::eye::gaze::Kappa;
 use crate::eye::image::Gray;
-use crate::eye::pupil::{detect, PupilConfig, PupilObs};
+use crate::eye::pupil::{detect, detect_all, PupilConfig, PupilObs};
 use crate::eye::tracker::{estimate_eye, gaze_ray, GazeMode, TrackerCalib};
 use crate::render::eye::{EyeParams, EyeState};
 use crate::render::near_eye::NearEyeSettings;
@@ -294,13 +294,15 @@ pub fn run(opts: &EyeEvalOptions, mut progress: impl FnMut(usize, usize)) -> Res
                 add_reflections(g, &mut rng);
             }
         }
-        let t = Instant::now();
-        let mut obs = Vec::new();
+        // Per image on one core; then the whole estimate as the pipeline makes it, the
+        // four images spread over the cores.
         for g in &imgs {
             let a = Instant::now();
-            obs.push(detect(g, &cfg));
+            detect(g, &cfg);
             ms_img.push(a.elapsed().as_secs_f64() * 1e3);
         }
+        let t = Instant::now();
+        let obs = detect_all(&imgs, &cfg);
         let _ = gaze_ray(&obs, &tc, GazeMode::Refraction);
         ms_gaze.push(t.elapsed().as_secs_f64() * 1e3);
         // Per image.

@@ -89,31 +89,35 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64) -> Option<(usize, usize, f
         .map(|(a, b)| (a * a + b * b).sqrt())
         .collect();
     let mut sorted = mags.clone();
-    sorted.sort_unstable_by(f32::total_cmp);
-    let beta = sorted[sorted.len() * 3 / 4].max(1e-4);
+    let q = sorted.len() * 3 / 4;
+    let beta = sorted.select_nth_unstable_by(q, f32::total_cmp).1.max(1e-4);
+    // The strong gradients, once: where they are, their direction and magnitude.
+    let strong: Vec<(usize, usize, f64, f64, f64)> = (1..h.saturating_sub(1))
+        .flat_map(|y| (1..w.saturating_sub(1)).map(move |x| (x, y)))
+        .filter_map(|(x, y)| {
+            let i = y * w + x;
+            let g = mags[i];
+            (g > beta).then(|| (x, y, (gx[i] / g) as f64, (gy[i] / g) as f64, g as f64))
+        })
+        .collect();
     let mut total = vec![0.0f64; w * h];
+    let mut o = vec![0.0f64; w * h];
+    let mut m = vec![0.0f64; w * h];
     for &n in radii {
-        let mut o = vec![0.0f64; w * h];
-        let mut m = vec![0.0f64; w * h];
-        for y in 1..h - 1 {
-            for x in 1..w - 1 {
-                let i = y * w + x;
-                let g = mags[i];
-                if g <= beta {
-                    continue;
-                }
-                // The gradient points from dark to bright: a dark centre lies
-                // against it.
-                let (ux, uy) = (gx[i] / g, gy[i] / g);
-                let px = x as f64 - (ux as f64 * n as f64).round();
-                let py = y as f64 - (uy as f64 * n as f64).round();
-                if px < 0.0 || py < 0.0 || px >= w as f64 || py >= h as f64 {
-                    continue;
-                }
-                let j = py as usize * w + px as usize;
-                o[j] += 1.0;
-                m[j] += g as f64;
+        o.fill(0.0);
+        m.fill(0.0);
+        let nf = n as f64;
+        for &(x, y, ux, uy, g) in &strong {
+            // The gradient points from dark to bright: a dark centre lies
+            // against it.
+            let px = x as isize - round(ux * nf);
+            let py = y as isize - round(uy * nf);
+            if px < 0 || py < 0 || px >= w as isize || py >= h as isize {
+                continue;
             }
+            let j = py as usize * w + px as usize;
+            o[j] += 1.0;
+            m[j] += g;
         }
         let kn = if n == 1 { 9.9 } else { 8.0 };
         let sigma = 0.25 * n as f64;
@@ -140,6 +144,17 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64) -> Option<(usize, usize, f
     let (bx, by) = (best % w, best / w);
     // The radius whose ring around the centre is darkest inside.
     Some((bx, by, v / radii.len() as f64))
+}
+
+/// `v.round()` (half away from zero) as an integer, without the library call that
+/// `f64::round` is on the baseline x86-64 target (no SSE4.1).
+#[inline]
+fn round(v: f64) -> isize {
+    if v >= 0.0 {
+        (v + 0.5) as isize
+    } else {
+        (v - 0.5) as isize
+    }
 }
 
 /// Bright, small blobs: glint candidates, with sub-pixel centroids.
@@ -261,11 +276,30 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         (cy as f64 + 0.5) * f as f64 - 0.5,
     ];
     // Refine: the connected dark region around the coarse centre (glints
-    // filled in), its centroid and equivalent radius.
-    let sm = filled.blur(1.0);
+    // filled in), its centroid and equivalent radius. The blurred image is needed
+    // only as far as the region can grow (the rest of a 400x400 frame is skin).
     let region = cfg.max_radius_px * 1.2;
+    let reach = region + 4.0;
+    let (bx0, by0) = (
+        (coarse[0] - reach).max(0.0) as usize,
+        (coarse[1] - reach).max(0.0) as usize,
+    );
+    let (bx1, by1) = (
+        ((coarse[0] + reach).max(0.0) as usize + 1).min(img.width),
+        ((coarse[1] + reach).max(0.0) as usize + 1).min(img.height),
+    );
+    let sm = filled.blur_box(1.0, bx0, by0, bx1, by1);
     let d0 = img_percentile_ring(&sm, coarse, 0.0, cfg.min_radius_px * 0.75, 0.5);
-    let d1 = img_percentile_ring(&sm, coarse, 0.0, region * 1.5, 0.6);
+    // The surround's brightness from the downscaled image (its ring reaches 1.8 times
+    // the largest pupil radius out).
+    let to_small = |v: f64| (v + 0.5) / f as f64 - 0.5;
+    let d1 = img_percentile_ring(
+        &small,
+        [to_small(coarse[0]), to_small(coarse[1])],
+        0.0,
+        region * 1.5 / f as f64,
+        0.6,
+    );
     if d1 - d0 <= 0.04 || d1.is_nan() || d0.is_nan() {
         return PupilObs::none(
             glint_list,
@@ -294,38 +328,42 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         );
     }
     let dark_thr = d0 + 0.3 * (d1 - d0);
-    // Edges with sub-pixel positions in a window around the coarse centre.
+    // Edges with sub-pixel positions in a window around the coarse centre, as far as
+    // the region's moment ellipse reaches (edges farther out are rejected below) and
+    // inside the blurred box.
     let roi = cfg.max_radius_px * 1.3;
+    let reach = 1.3 * prior.a + 2.0;
+    let lo = |c: f64, cc: f64, b: usize| ((c - reach).max(cc - roi).max(1.0) as usize).max(b + 3);
+    let hi = |c: f64, cc: f64, b: usize, n: usize| {
+        (((c + reach).min(cc + roi)).max(0.0) as usize)
+            .min(n - 2)
+            .min(b.saturating_sub(4))
+    };
     let (x0, x1) = (
-        (coarse[0] - roi).max(1.0) as usize,
-        ((coarse[0] + roi) as usize).min(img.width - 2),
+        lo(centre[0], coarse[0], bx0),
+        hi(centre[0], coarse[0], bx1, img.width),
     );
     let (y0, y1) = (
-        (coarse[1] - roi).max(1.0) as usize,
-        ((coarse[1] + roi) as usize).min(img.height - 2),
+        lo(centre[1], coarse[1], by0),
+        hi(centre[1], coarse[1], by1, img.height),
     );
     if x1 <= x0 + 4 || y1 <= y0 + 4 {
         return PupilObs::none(glint_list, "blob at the image border");
     }
-    let (gx, gy) = sm.gradients();
-    let w = img.width;
-    let mag = |x: usize, y: usize| {
-        let i = y * w + x;
-        (gx[i] * gx[i] + gy[i] * gy[i]).sqrt()
-    };
+    let grad = sm.gradients_box(x0 - 2, y0 - 2, x1 + 3, y1 + 3);
     let mut pts: Vec<[f64; 2]> = Vec::new();
     for y in y0..=y1 {
         for x in x0..=x1 {
-            let m0 = mag(x, y);
+            let (gx, gy) = grad.at(x, y);
+            let m0 = (gx * gx + gy * gy).sqrt();
             if m0 < 0.01 {
                 continue;
             }
-            let i = y * w + x;
-            let (ux, uy) = ((gx[i] / m0) as f64, (gy[i] / m0) as f64);
+            let (ux, uy) = ((gx / m0) as f64, (gy / m0) as f64);
             // Non-maximum suppression along the gradient, with a parabola
             // through the three magnitudes for the sub-pixel position.
-            let mp = sm_mag(&gx, &gy, w, x as f64 + ux, y as f64 + uy);
-            let mn = sm_mag(&gx, &gy, w, x as f64 - ux, y as f64 - uy);
+            let mp = grad.mag_near(x as f64 + ux, y as f64 + uy);
+            let mn = grad.mag_near(x as f64 - ux, y as f64 - uy);
             if !(m0 as f64 >= mp && m0 as f64 > mn) {
                 continue;
             }
@@ -435,6 +473,34 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     }
 }
 
+/// [`detect`] on each image (a frame's four near-eye images), spread over the CPU's cores:
+/// the images are independent, and a gaze estimate waits for the slowest.
+pub fn detect_all(images: &[Gray], cfg: &PupilConfig) -> Vec<PupilObs> {
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(images.len());
+    if threads <= 1 {
+        return images.iter().map(|g| detect(g, cfg)).collect();
+    }
+    let per = images.len().div_ceil(threads);
+    std::thread::scope(|s| {
+        let mut chunks = images.chunks(per);
+        let first = chunks.next().unwrap_or(&[]);
+        let rest: Vec<_> = chunks
+            .map(|c| s.spawn(move || c.iter().map(|g| detect(g, cfg)).collect::<Vec<_>>()))
+            .collect();
+        let mut out: Vec<PupilObs> = first.iter().map(|g| detect(g, cfg)).collect();
+        for h in rest {
+            match h.join() {
+                Ok(v) => out.extend(v),
+                Err(e) => std::panic::resume_unwind(e),
+            }
+        }
+        out
+    })
+}
+
 /// The 4-connected region darker than `thr` grown from the darkest pixel
 /// within `seed_r` of `c` (and at most `max_r` from it): centroid and
 /// equivalent radius.
@@ -529,15 +595,6 @@ fn dark_region(
         angle_rad: 0.5 * (2.0 * vxy).atan2(vxx - vyy),
     };
     Some(([mx, my], (n / std::f64::consts::PI).sqrt() + 2.0, moments))
-}
-
-fn sm_mag(gx: &[f32], gy: &[f32], w: usize, x: f64, y: f64) -> f64 {
-    let (xi, yi) = (x.round() as usize, y.round() as usize);
-    let i = yi * w + xi;
-    if i >= gx.len() {
-        return 0.0;
-    }
-    ((gx[i] * gx[i] + gy[i] * gy[i]) as f64).sqrt()
 }
 
 fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64 {
