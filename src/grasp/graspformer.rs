@@ -92,11 +92,11 @@ impl FusionPyramid {
     }
 
     /// The stages' features (channels last) -> `(b, H/4, W/4, decoder_dim)`.
-    pub fn forward(&self, features: &[Tensor]) -> Result<Tensor> {
+    pub fn forward(&self, features: &[Tensor], train: bool) -> Result<Tensor> {
         let (_, h, w, _) = features[0].dims4()?;
         let mut scaled = Vec::with_capacity(4);
         for (f, lat) in features.iter().zip(&self.lateral) {
-            let y = lat.forward(f)?;
+            let y = lat.forward_t(f, train)?;
             let (_, fh, fw, _) = y.dims4()?;
             // Stages padded to an odd size are cropped after upsampling.
             let s = h.div_ceil(fh).max(w.div_ceil(fw));
@@ -104,8 +104,8 @@ impl FusionPyramid {
             scaled.push(y.narrow(1, 0, h)?.narrow(2, 0, w)?);
         }
         let x = Tensor::cat(&scaled, 3)?;
-        let x = gelu(&self.fuse.forward(&x)?)?;
-        gelu(&self.refine.forward(&x)?)
+        let x = gelu(&self.fuse.forward_t(&x, train)?, train)?;
+        gelu(&self.refine.forward_t(&x, train)?, train)
     }
 }
 
@@ -207,12 +207,12 @@ impl GraspFormer {
     /// Runs the network; `train` selects the differentiable normalisations.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<GraspMaps> {
         let features = self.backbone.forward_t(x, train)?;
-        let y = self.pyramid.forward(&features)?;
-        let y = gelu(&self.head_hidden.forward(&y)?)?;
+        let y = self.pyramid.forward(&features, train)?;
+        let y = gelu(&self.head_hidden.forward_t(&y, train)?, train)?;
         let outs = self
             .heads
             .iter()
-            .map(|h| h.forward(&y))
+            .map(|h| h.forward_t(&y, train))
             .collect::<Result<Vec<_>>>()?;
         let maps = pixel_shuffle_cl(&Tensor::cat(&outs, 3)?, self.upscale)?;
         Ok(GraspMaps {

@@ -71,13 +71,17 @@ pub struct Linear {
 }
 
 impl Linear {
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
         let dims = x.dims().to_vec();
         let k = *dims.last().unwrap_or(&1);
         let rows = x.elem_count() / k.max(1);
         let y = x.reshape((rows, k))?.matmul(&self.weight.t()?)?;
         let y = match &self.bias {
-            Some(b) => (y + repeat_rows(b, rows)?)?,
+            // Training repeats the bias by a product (its backward is one too); inference
+            // broadcasts it, a third fewer passes over the output (the compact forward's
+            // minimum went from 39 to 35 ms).
+            Some(b) if train => (y + repeat_rows(b, rows)?)?,
+            Some(b) => y.broadcast_add(b)?,
             None => y,
         };
         let mut out = dims;
@@ -112,10 +116,75 @@ pub fn linear_with_bias(
     Ok(Linear { weight, bias })
 }
 
-/// GELU with the exact erf form, as in Swin (in candle on the CPU it is faster than the
-/// tanh approximation).
-pub fn gelu(x: &Tensor) -> Result<Tensor> {
-    x.gelu_erf()
+/// GELU with the exact erf form, as in Swin. Training uses candle's (it has a backward
+/// pass); inference on the CPU uses [`FastGelu`], the same function to 1e-6 in vectorised
+/// code, where candle's calls libm's `erff` per element (2.4 against 1.0 ms for the first
+/// stage's 600k activations; the compact forward's minimum went from 44 to 40 ms).
+pub fn gelu(x: &Tensor, train: bool) -> Result<Tensor> {
+    if train || !x.device().is_cpu() || x.dtype() != candle_core::DType::F32 {
+        return x.gelu_erf();
+    }
+    x.contiguous()?.apply_op1_no_bwd(&FastGelu)
+}
+
+/// x Φ(x) with erf from Abramowitz and Stegun's 7.1.26 (absolute error under 1.5e-7) and
+/// an exponential by range reduction, both written so that the compiler vectorises them.
+#[derive(Debug, Clone, Copy)]
+pub struct FastGelu;
+
+/// e^y for y <= 0 (relative error about 2e-7; 0 below -87).
+#[inline(always)]
+fn exp_nonpositive(y: f32) -> f32 {
+    let k = y.max(-87.0) * std::f32::consts::LOG2_E;
+    // Round to nearest by the 1.5 * 2^23 trick (no SSE4.1 rounding on baseline x86-64).
+    const MAGIC: f32 = 12_582_912.0;
+    let shifted = k + MAGIC;
+    let n = shifted - MAGIC;
+    let f = (k - n) * std::f32::consts::LN_2; // |f| <= ln2 / 2
+                                              // e^f by its Taylor series to the 6th power (error below 2e-7 on |f| <= 0.35).
+    let p = 1.0
+        + f * (1.0
+            + f * (0.5
+                + f * (1.0 / 6.0 + f * (1.0 / 24.0 + f * (1.0 / 120.0 + f * (1.0 / 720.0))))));
+    // 2^n from the integer n that sits in the low bits of `shifted`: integer operations
+    // only, which vectorise where a float-to-int cast (saturating in Rust) does not.
+    let n_int = shifted.to_bits().wrapping_sub(MAGIC.to_bits());
+    p * f32::from_bits(n_int.wrapping_add(127) << 23)
+}
+
+#[inline(always)]
+fn gelu_one(x: f32) -> f32 {
+    let z = x * std::f32::consts::FRAC_1_SQRT_2;
+    let a = z.abs();
+    let t = 1.0 / (1.0 + 0.327_591_1 * a);
+    let poly = t
+        * (0.254_829_6
+            + t * (-0.284_496_74 + t * (1.421_413_7 + t * (-1.453_152 + t * 1.061_405_4))));
+    let erf = (1.0 - poly * exp_nonpositive(-a * a)).copysign(z);
+    0.5 * x * (1.0 + erf)
+}
+
+impl candle_core::CustomOp1 for FastGelu {
+    fn name(&self) -> &'static str {
+        "fast-gelu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let candle_core::CpuStorage::F32(data) = storage else {
+            candle_core::bail!("fast-gelu: f32 only");
+        };
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            candle_core::bail!("fast-gelu: contiguous input only");
+        };
+        // One core: spread over threads it was slower, the second core being busy with
+        // candle's own workers.
+        let out: Vec<f32> = data[start..end].iter().map(|&x| gelu_one(x)).collect();
+        Ok((candle_core::CpuStorage::F32(out), layout.shape().clone()))
+    }
 }
 
 #[cfg(test)]
@@ -138,6 +207,26 @@ mod tests {
         let s2 = softmax_last_dim(&x, false).unwrap();
         let d = (s1 - s2).unwrap().abs().unwrap().max_all().unwrap();
         assert!(d.to_scalar::<f32>().unwrap() < 1e-6);
+    }
+
+    #[test]
+    fn fast_gelu_is_candles_gelu() {
+        let dev = Device::Cpu;
+        // Dense over the range that matters, then the tails and a large tensor (threads).
+        let mut v: Vec<f32> = (-20_000..=20_000).map(|i| i as f32 * 1e-3).collect();
+        v.extend([
+            -1e4f32, -300.0, -88.0, -40.0, 40.0, 88.0, 300.0, 1e4, 0.0, -0.0,
+        ]);
+        v.extend((0..100_000).map(|i| ((i * 7919) % 20_000) as f32 * 1e-3 - 10.0));
+        let x = Tensor::from_vec(v.clone(), v.len(), &dev).unwrap();
+        let a = gelu(&x, false).unwrap().to_vec1::<f32>().unwrap();
+        let b = x.gelu_erf().unwrap().to_vec1::<f32>().unwrap();
+        for ((x, a), b) in v.iter().zip(&a).zip(&b) {
+            assert!(
+                (a - b).abs() <= 1e-6 * (1.0 + x.abs()),
+                "gelu({x}): {a} vs {b}"
+            );
+        }
     }
 
     #[test]

@@ -141,7 +141,7 @@ impl WindowAttention {
         let hd = c / self.num_heads;
         let qkv = self
             .qkv
-            .forward(x)?
+            .forward_t(x, train)?
             .reshape((bw, n, 3, self.num_heads, hd))?
             .permute((2, 0, 3, 1, 4))?;
         let q = (qkv.get(0)?.contiguous()? * self.scale)?;
@@ -195,7 +195,7 @@ impl WindowAttention {
         }
         let attn = softmax_last_dim(&attn, train)?;
         let out = attn.matmul(&v)?.transpose(1, 2)?.reshape((bw, n, c))?;
-        self.proj.forward(&out)
+        self.proj.forward_t(&out, train)
     }
 }
 
@@ -274,7 +274,9 @@ impl SwinBlock {
         }
         let x = (shortcut + y)?;
         let z = self.norm2.forward_t(&x, train)?;
-        let z = self.fc2.forward(&gelu(&self.fc1.forward(&z)?)?)?;
+        let z = self
+            .fc2
+            .forward_t(&gelu(&self.fc1.forward_t(&z, train)?, train)?, train)?;
         debug_assert_eq!(z.dim(3)?, c);
         x + z
     }
@@ -305,7 +307,7 @@ impl PatchMerging {
         }
         let x = gather_2x2(&x)?;
         let x = self.norm.forward_t(&x, train)?;
-        self.reduction.forward(&x)
+        self.reduction.forward_t(&x, train)
     }
 }
 
@@ -355,7 +357,8 @@ impl PatchEmbed {
             .permute((0, 2, 4, 1, 3, 5))?
             .contiguous()?
             .reshape((b, h / p, w / p, c * p * p))?;
-        self.norm.forward_t(&self.proj.forward(&patches)?, train)
+        self.norm
+            .forward_t(&self.proj.forward_t(&patches, train)?, train)
     }
 }
 
