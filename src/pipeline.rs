@@ -284,12 +284,17 @@ fn arr(p: &Point3<f64>) -> [f64; 3] {
     [p.x, p.y, p.z]
 }
 
-/// Where a gaze ray first meets a cloud: within two standard deviations of the ray; where
-/// the camera sees nothing there (a thin shaft without depth, the stereo shadow beside an
-/// object, a miss by a hair), within three times that.
+/// Where a gaze ray meets a cloud: the surface the ray itself meets (within half a
+/// standard deviation), the likeliest target when the ray is unbiased; where it meets
+/// none, the first surface within two standard deviations; where the camera sees nothing
+/// there either (a thin shaft without depth, the stereo shadow beside an object, a miss
+/// by a hair), within three times that. Taking the first surface of the wide cone at
+/// once chose an object in front whenever the ray passed just over it (a gaze at a
+/// screwdriver behind an apple met the apple, 5 mm under the ray).
 fn gaze_hit(ray: &GazeRay, cloud: &[Point3<f64>]) -> Option<(Point3<f64>, f64)> {
+    let tight = (0.5 * ray.sigma_rad).max(0.15f64.to_radians());
     let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
-    [cone, 3.0 * cone]
+    [tight, cone, 3.0 * cone]
         .into_iter()
         .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, cloud))
 }

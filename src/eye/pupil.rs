@@ -159,14 +159,28 @@ fn round(v: f64) -> isize {
 
 /// Bright, small blobs: glint candidates, with sub-pixel centroids.
 fn glints(img: &Gray) -> Vec<GlintObs> {
+    // Mean and variance in one pass: f32 lanes over rows (which vectorise), f64 across.
     let n = img.data.len() as f64;
-    let mean = img.data.iter().map(|&v| v as f64).sum::<f64>() / n;
-    let var = img
-        .data
-        .iter()
-        .map(|&v| (v as f64 - mean).powi(2))
-        .sum::<f64>()
-        / n;
+    let (mut s1, mut s2) = (0.0f64, 0.0f64);
+    for row in img.data.chunks(img.width) {
+        let mut a = [0.0f32; 8];
+        let mut b = [0.0f32; 8];
+        let mut lanes = row.chunks_exact(8);
+        for c in &mut lanes {
+            for k in 0..8 {
+                a[k] += c[k];
+                b[k] += c[k] * c[k];
+            }
+        }
+        for &v in lanes.remainder() {
+            a[0] += v;
+            b[0] += v * v;
+        }
+        s1 += a.iter().map(|&v| v as f64).sum::<f64>();
+        s2 += b.iter().map(|&v| v as f64).sum::<f64>();
+    }
+    let mean = s1 / n;
+    let var = (s2 / n - mean * mean).max(0.0);
     // Saturated glints must pass even when a dark frame or bright skin widens the spread.
     let thr = (mean + 5.0 * var.sqrt()).clamp(0.75, 0.95) as f32;
     let (w, h) = (img.width, img.height);
