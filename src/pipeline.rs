@@ -284,17 +284,26 @@ fn arr(p: &Point3<f64>) -> [f64; 3] {
     [p.x, p.y, p.z]
 }
 
-/// Where a gaze ray meets a cloud: the surface the ray itself meets (within half a
-/// standard deviation), the likeliest target when the ray is unbiased; where it meets
-/// none, the first surface within two standard deviations; where the camera sees nothing
-/// there either (a thin shaft without depth, the stereo shadow beside an object, a miss
-/// by a hair), within three times that. Taking the first surface of the wide cone at
-/// once chose an object in front whenever the ray passed just over it (a gaze at a
-/// screwdriver behind an apple met the apple, 5 mm under the ray).
+/// Where a gaze ray meets a cloud. An object the ray itself meets (within half a
+/// standard deviation, standing over a centimetre above the table, the cloud's median
+/// height) is taken: a ray that passes just over one object and meets another behind it
+/// looks at the one behind (a gaze at a screwdriver behind an apple met the apple, 5 mm
+/// under the ray, when the wide cone came first). Otherwise the first surface within two
+/// standard deviations (a ray just over a round object's top meets the table behind it);
+/// where the camera sees nothing there either (a thin shaft without depth, the stereo
+/// shadow beside an object, a miss by a hair), within three times that.
 fn gaze_hit(ray: &GazeRay, cloud: &[Point3<f64>]) -> Option<(Point3<f64>, f64)> {
     let tight = (0.5 * ray.sigma_rad).max(0.15f64.to_radians());
+    if let Some((p, t)) = intersect_cloud(&ray.origin, &ray.direction, tight, cloud) {
+        let mut z: Vec<f64> = cloud.iter().map(|p| p.z).collect();
+        let mid = z.len() / 2;
+        let table = *z.select_nth_unstable_by(mid, f64::total_cmp).1;
+        if p.z > table + 0.01 {
+            return Some((p, t));
+        }
+    }
     let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
-    [tight, cone, 3.0 * cone]
+    [cone, 3.0 * cone]
         .into_iter()
         .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, cloud))
 }

@@ -177,6 +177,18 @@ fn bad_flags_and_outputs_fail_before_running() {
     fails_with(&["scripted-pick", "--threads", "0"], &["--threads"]);
     fails_with(&["scripted-pick", "--physics-hz", "5"], &["--physics-hz"]);
     fails_with(&["bench", "physics", "--seconds", "0"], &["--seconds"]);
+    // Weights that do not load fail before any config is timed.
+    fails_with(
+        &[
+            "bench",
+            "grasp",
+            "--configs",
+            "base",
+            "--model",
+            "/nonexistent-dir/w.safetensors",
+        ],
+        &["/nonexistent-dir/w.safetensors", "gazegrasp train"],
+    );
     fails_with(&["scripted-pick", "--bogus"], &["--bogus"]);
     assert!(Path::new(env!("CARGO_BIN_EXE_gazegrasp")).exists());
 }

@@ -245,6 +245,8 @@ pub fn grasp(
     use crate::grasp::{GraspFormer, GraspFormerConfig, InputKind};
     use candle_core::Device;
     let dev = Device::Cpu;
+    // Weights that do not load fail before anything is timed.
+    let trained_model = trained.map(|p| GraspFormer::load(p, &dev)).transpose()?;
     let mut rows = Vec::new();
     for name in configs {
         for input in InputKind::ALL {
@@ -256,14 +258,13 @@ pub fn grasp(
             rows.push(time_forward(&m, "random", parameters, runs)?);
         }
     }
-    if let Some(path) = trained {
-        let m = GraspFormer::load(path, &dev)?;
+    if let (Some(path), Some(m)) = (trained, &trained_model) {
         // The same config freshly made has the same parameters.
         let vm = candle_nn::VarMap::new();
         GraspFormer::init(&m.config, &vm, &dev)?;
         let parameters = vm.all_vars().iter().map(|v| v.elem_count()).sum();
         rows.push(time_forward(
-            &m,
+            m,
             &path.display().to_string(),
             parameters,
             runs,
