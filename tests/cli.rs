@@ -250,9 +250,31 @@ fn a_missing_gpu_adapter_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(
-        err.contains("no GPU adapter")
+        err.contains("no usable GPU adapter")
             && err.contains("mesa-vulkan-drivers")
             && !err.contains("panicked"),
         "{err}"
     );
+}
+
+/// Where Vulkan is missing wgpu may take Mesa's OpenGL llvmpipe, which cannot render the
+/// depth image's format: that must be the same clear error, not a pipeline validation
+/// failure. (A GL adapter that can render everything, as on a GPU machine, may succeed.)
+#[test]
+fn an_opengl_adapter_that_cannot_render_is_a_clear_error() {
+    let d = tmp("gladapter");
+    let out = Command::new(env!("CARGO_BIN_EXE_gazegrasp"))
+        .args(["render", "--out", d.to_str().expect("utf8")])
+        .env("WGPU_BACKEND", "gl")
+        .output()
+        .expect("runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    if !out.status.success() {
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("no usable GPU adapter") && err.contains("mesa-vulkan-drivers"),
+            "{err}"
+        );
+    }
 }

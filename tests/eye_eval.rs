@@ -37,13 +37,21 @@ fn eye_eval_meets_its_bounds_on_a_fixed_seed() {
     ] {
         assert!(f(&[key]).is_finite(), "{key}");
     }
-    // Bounds this tracker meets today (the targets are in README.md).
+    // Bounds this tracker meets today on this seed (the targets are in
+    // README.md; here 0.04 / 0.16 px, 0.98, 0.38 / 0.93 deg on 45 eyes).
     assert!(f(&["pupil_error_px", "median"]) <= 0.3);
+    assert!(f(&["pupil_error_px", "p95"]) <= 1.0);
     assert!(f(&["blink_rejection_rate"]) >= 0.99);
-    assert!(f(&["detection_rate_5px"]) >= 0.6);
+    assert!(f(&["detection_rate_5px"]) >= 0.95);
     let refr = f(&["gaze_error_deg_refraction", "median"]);
     let paper = f(&["gaze_error_deg_paper_model", "median"]);
-    assert!(refr <= 2.0, "refraction-mode gaze error {refr} deg");
+    assert!(refr <= 0.5, "refraction-mode gaze error {refr} deg");
+    let p95 = f(&["gaze_error_deg_refraction", "p95"]);
+    assert!(p95 <= 1.5, "refraction-mode gaze error p95 {p95} deg");
+    // Most open eyes get an estimate: the glints must be in view (with the cameras
+    // lower, most straight-ahead frames had none and gave no gaze).
+    let eyes = f(&["gaze_error_deg_refraction", "n"]);
+    assert!(eyes >= 35.0, "only {eyes} eyes had a gaze estimate");
     assert!(
         paper > refr,
         "the paper's model ({paper}) should cost accuracy"

@@ -218,7 +218,7 @@ fn glints(img: &Gray) -> Vec<GlintObs> {
                 break;
             }
         }
-        if (1..=150).contains(&area) && sw > 0.0 {
+        if (1..=150).contains(&area) && sw > 0.0 && stands_out(img, sx / sw, sy / sw, area) {
             out.push(GlintObs {
                 x: sx / sw,
                 y: sy / sw,
@@ -227,6 +227,29 @@ fn glints(img: &Gray) -> Vec<GlintObs> {
         }
     }
     out
+}
+
+/// Whether the blob at (`x`, `y`) of `area` pixels is a specular spot: its peak at
+/// least 0.2 above the median of a ring just outside it. Noise on bright skin or
+/// sclera crosses the global threshold in many small spots, each barely above its
+/// surround.
+fn stands_out(img: &Gray, x: f64, y: f64, area: usize) -> bool {
+    let r = (area as f64 / std::f64::consts::PI).sqrt();
+    let (r0, r1) = (r + 2.5, r + 5.0);
+    let peak = {
+        let (xi, yi) = (x.round() as isize, y.round() as isize);
+        let mut m = f32::NEG_INFINITY;
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let (px, py) = (xi + dx, yi + dy);
+                if px >= 0 && py >= 0 && (px as usize) < img.width && (py as usize) < img.height {
+                    m = m.max(img.at(px as usize, py as usize));
+                }
+            }
+        }
+        m as f64
+    };
+    peak - img_percentile_ring(img, [x, y], r0, r1, 0.5) >= 0.2
 }
 
 /// Detects the pupil and glints in `img`.
@@ -320,13 +343,17 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             format!("blob at {coarse:?} is not darker than its surround ({d0:.3} vs {d1:.3})"),
         );
     }
-    let dark_thr = d0 + 0.25 * (d1 - d0);
+    // The pupil's own spread (noise and texture) bounds how far above its median the
+    // region may grow: a dark iris, or the lid's shadow beyond it, often lies below a
+    // quarter of the way to the skin.
+    let sigma = pupil_spread(&sm, coarse, cfg.min_radius_px * 0.75, d0);
+    let dark_thr = d0 + (0.25 * (d1 - d0)).min((5.0 * sigma).max(0.05));
     let Some((centre, r0, prior)) =
         dark_region(&sm, coarse, cfg.min_radius_px, region, dark_thr as f32)
     else {
         return PupilObs::none(glint_list, format!("no dark region at {coarse:?}"));
     };
-    if prior.b < cfg.min_radius_px * 0.8 || prior.a > 2.5 * prior.b {
+    if prior.b < cfg.min_radius_px * 0.8 || prior.a > 4.5 * prior.b {
         return PupilObs::none(
             glint_list,
             format!(
@@ -341,7 +368,7 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             format!("dark region at {centre:?} too small (radius {r0:.1} px)"),
         );
     }
-    let dark_thr = d0 + 0.3 * (d1 - d0);
+    let dark_thr = d0 + (0.3 * (d1 - d0)).min((6.0 * sigma).max(0.06));
     // Edges with sub-pixel positions in a window around the coarse centre, as far as
     // the region's moment ellipse reaches (edges farther out are rejected below) and
     // inside the blurred box.
@@ -434,10 +461,10 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             .collect();
         let Some(c) = fit(&sample) else { continue };
         let Some(e) = c.to_ellipse() else { continue };
-        if e.a > r0 * 1.8
+        if e.a > r0 * 2.2
             || e.b < r0 * 0.4
-            || e.a / e.b > 3.0
-            || (e.cx - centre[0]).hypot(e.cy - centre[1]) > 0.3 * r0
+            || e.a / e.b > 4.5
+            || (e.cx - centre[0]).hypot(e.cy - centre[1]) > 0.6 * r0
         {
             continue;
         }
@@ -463,10 +490,13 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     let Some(e) = ellipse else {
         return PupilObs::none(glint_list, "no ellipse fits the edges");
     };
-    // Confidence: how much of the perimeter has edge support.
+    // Confidence: how much of the outline has edge support, as the share of arcs of
+    // about 3 px whose stretch of the ellipse holds an inlier (a count of inliers
+    // over the perimeter is lower on diagonal stretches, where the pixel grid gives
+    // fewer edge pixels per unit of length, and than an arc with points on it).
     let perimeter =
         std::f64::consts::PI * (3.0 * (e.a + e.b) - ((3.0 * e.a + e.b) * (e.a + 3.0 * e.b)).sqrt());
-    let support = (inliers.len() as f64 / perimeter).min(1.0);
+    let support = arc_support(&e, &inliers, (perimeter / 3.0).clamp(16.0, 128.0) as usize);
     let confidence = if e.a <= cfg.max_radius_px * 1.3 && e.b >= cfg.min_radius_px * 0.4 {
         support
     } else {
@@ -485,6 +515,22 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         coarse: Some(centre),
         rejected: None,
     }
+}
+
+/// The share of `bins` equal steps of the ellipse's parametric angle that hold at
+/// least one of `pts`.
+fn arc_support(e: &Ellipse, pts: &[[f64; 2]], bins: usize) -> f64 {
+    let bins = bins.max(1);
+    let (ca, sa) = (e.angle_rad.cos(), e.angle_rad.sin());
+    let mut hit = vec![false; bins];
+    for p in pts {
+        let (dx, dy) = (p[0] - e.cx, p[1] - e.cy);
+        let u = (dx * ca + dy * sa) / e.a.max(1e-9);
+        let v = (-dx * sa + dy * ca) / e.b.max(1e-9);
+        let t = v.atan2(u).rem_euclid(std::f64::consts::TAU);
+        hit[((t / std::f64::consts::TAU * bins as f64) as usize).min(bins - 1)] = true;
+    }
+    hit.iter().filter(|&&h| h).count() as f64 / bins as f64
 }
 
 /// [`detect`] on each image (a frame's four near-eye images), spread over the CPU's cores:
@@ -609,6 +655,32 @@ fn dark_region(
         angle_rad: 0.5 * (2.0 * vxy).atan2(vxx - vyy),
     };
     Some(([mx, my], (n / std::f64::consts::PI).sqrt() + 2.0, moments))
+}
+
+/// 1.4826 times the median absolute deviation from `median` of the pixels within `r`
+/// of `c`: a robust standard deviation of the pupil's brightness.
+fn pupil_spread(img: &Gray, c: [f64; 2], r: f64, median: f64) -> f64 {
+    let mut v = Vec::new();
+    let ri = r.ceil() as isize;
+    let (x0, y0) = (c[0].round() as isize, c[1].round() as isize);
+    for dy in -ri..=ri {
+        for dx in -ri..=ri {
+            let (x, y) = (x0 + dx, y0 + dy);
+            if ((dx * dx + dy * dy) as f64) <= r * r
+                && x >= 0
+                && y >= 0
+                && (x as usize) < img.width
+                && (y as usize) < img.height
+            {
+                v.push((img.at(x as usize, y as usize) as f64 - median).abs());
+            }
+        }
+    }
+    if v.is_empty() {
+        return 0.0;
+    }
+    let k = (v.len() - 1) / 2;
+    1.4826 * *v.select_nth_unstable_by(k, f64::total_cmp).1
 }
 
 fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64 {

@@ -12,7 +12,7 @@ use std::sync::Arc;
 #[non_exhaustive]
 pub enum RenderError {
     #[error(
-        "no GPU adapter found ({0}); on a headless Linux machine install Mesa's Vulkan drivers \
+        "no usable GPU adapter ({0}); on a headless Linux machine install Mesa's Vulkan drivers \
          (Debian/Ubuntu: `apt-get install mesa-vulkan-drivers`) for the lavapipe CPU adapter"
     )]
     NoAdapter(String),
@@ -131,6 +131,18 @@ impl Renderer {
         }))
         .map_err(|e| RenderError::NoAdapter(e.to_string()))?;
         let info = adapter.get_info();
+        // OpenGL adapters (the llvmpipe fallback wgpu takes where Vulkan is missing)
+        // cannot render to every format the renderer writes: say so now, not as a
+        // pipeline validation error later.
+        for format in [COLOR_FORMAT, DEPTH_M_FORMAT, ID_FORMAT] {
+            let usages = adapter.get_texture_format_features(format).allowed_usages;
+            if !usages.contains(wgpu::TextureUsages::RENDER_ATTACHMENT) {
+                return Err(RenderError::NoAdapter(format!(
+                    "the adapter found, {} on {:?}, cannot render to {format:?}",
+                    info.name, info.backend
+                )));
+            }
+        }
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("gazegrasp"),
             required_features: wgpu::Features::empty(),

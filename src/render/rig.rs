@@ -283,7 +283,7 @@ mod tests {
     #[test]
     fn cameras_inside_the_eye_or_looking_away_are_rejected() {
         let bad = DEFAULT_RIG.replacen(
-            "position = [0.040, 0.020, -0.022]",
+            "position = [0.040, 0.020, -0.015]",
             "position = [0.004, 0.030, -0.002]",
             1,
         );
@@ -295,8 +295,8 @@ mod tests {
             "{e}"
         );
         let away = DEFAULT_RIG.replacen(
-            "position = [0.040, 0.020, -0.022]",
-            "position = [0.040, 0.020, -0.022]\nlook_at = [0.040, 0.020, -0.5]",
+            "position = [0.040, 0.020, -0.015]",
+            "position = [0.040, 0.020, -0.015]\nlook_at = [0.040, 0.020, -0.5]",
             1,
         );
         let e = Rig::from_str(&away, Path::new("r.toml")).expect_err("away");
