@@ -189,3 +189,70 @@ fn kappa_calibration_from_five_fixations_recovers_the_visual_axis() {
     eprintln!("kappa {k:?}, error on a new target {err:.3} deg");
     assert!(err < 0.3, "visual axis off by {err} deg");
 }
+
+/// The tracker takes one eye's four observations only when they agree on one eye: with
+/// the analytic pupils and glints it gives the optical axis; with one camera's pupil
+/// misplaced (a misfit) it gives no estimate rather than a wrong one.
+#[test]
+fn an_eye_whose_observations_disagree_gives_no_estimate() {
+    use gazegrasp::eye::ellipse::Ellipse;
+    use gazegrasp::eye::pupil::{GlintObs, PupilObs};
+    use gazegrasp::eye::tracker::{estimate_eye, GazeMode};
+    let rig = Rig::default_rig().expect("rig");
+    let tc = rig.tracker_calib();
+    let (side, centre, cams) = &rig.eyes[0];
+    let target = Point3::from(centre + Vector3::new(0.6, 0.05, -0.05));
+    let eye = EyeState::looking_at(EyeParams::default(), *centre, *side, &target);
+    let obs = |k: usize, shift: [f64; 2]| -> PupilObs {
+        let cam = &cams[k].1;
+        let ap = cam.apparent_pupil(&eye).expect("pupil in view");
+        PupilObs {
+            ellipse: Some(Ellipse {
+                cx: ap.center_px[0] + shift[0],
+                cy: ap.center_px[1] + shift[1],
+                a: ap.semi_axes_px[0],
+                b: ap.semi_axes_px[1],
+                angle_rad: ap.angle_rad,
+            }),
+            confidence: 1.0,
+            glints: cam
+                .glints(&eye)
+                .iter()
+                .filter(|g| g.visible)
+                .map(|g| GlintObs {
+                    x: g.image_px[0],
+                    y: g.image_px[1],
+                    area_px: 4,
+                })
+                .collect(),
+            coarse: Some(ap.center_px),
+            rejected: None,
+        }
+    };
+    let good = estimate_eye(
+        &tc.eyes[0],
+        &tc,
+        [&obs(0, [0.0; 2]), &obs(1, [0.0; 2])],
+        GazeMode::Refraction,
+    )
+    .expect("consistent observations give an estimate");
+    let err = good
+        .optical_axis
+        .dot(&eye.optical_axis)
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    assert!(err < 0.5, "optical axis off by {err} deg");
+    for shift in [[15.0, 0.0], [0.0, 15.0], [-12.0, 9.0]] {
+        let bad = estimate_eye(
+            &tc.eyes[0],
+            &tc,
+            [&obs(0, shift), &obs(1, [0.0; 2])],
+            GazeMode::Refraction,
+        );
+        assert!(
+            bad.is_none(),
+            "a pupil {shift:?} px off still gave an estimate"
+        );
+    }
+}

@@ -93,6 +93,22 @@ pub fn cornea_center(
     closest_point(lines[0], lines[1])
 }
 
+/// Length of the shortest segment between two lines (directions need not be unit).
+pub(crate) fn line_gap(
+    (p1, d1): (Point3<f64>, Vector3<f64>),
+    (p2, d2): (Point3<f64>, Vector3<f64>),
+) -> f64 {
+    let n = d1.cross(&d2);
+    match n.try_normalize(1e-12) {
+        Some(n) => (p1 - p2).dot(&n).abs(),
+        None => {
+            let u = d1.normalize();
+            let w = p1 - p2;
+            (w - u * w.dot(&u)).norm()
+        }
+    }
+}
+
 /// Midpoint of the shortest segment between two lines.
 pub(crate) fn closest_point(
     (p1, d1): (Point3<f64>, Vector3<f64>),
@@ -164,6 +180,18 @@ pub fn pupil_center_refracted(
     pupils: [[f64; 2]; 2],
     cornea: &CorneaModel,
 ) -> Option<Point3<f64>> {
+    let [a, b] = pupil_rays_refracted(cams, c, pupils, cornea)?;
+    closest_point(a, b)
+}
+
+/// Each camera's pupil ray refracted where it enters the corneal sphere about `c`:
+/// (entry point, direction inside the cornea).
+pub fn pupil_rays_refracted(
+    cams: [&EyeCameraCalib; 2],
+    c: &Point3<f64>,
+    pupils: [[f64; 2]; 2],
+    cornea: &CorneaModel,
+) -> Option<[(Point3<f64>, Vector3<f64>); 2]> {
     let mut rays = Vec::new();
     for i in 0..2 {
         let o = cams[i].center();
@@ -180,7 +208,7 @@ pub fn pupil_center_refracted(
         let r = refract(&d, &n, 1.0 / cornea.refractive_index)?;
         rays.push((s, r));
     }
-    closest_point(rays[0], rays[1])
+    Some([rays[0], rays[1]])
 }
 
 /// The optical axis with refraction: from the cornea centre to the refracted

@@ -490,6 +490,19 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     let Some(e) = ellipse else {
         return PupilObs::none(glint_list, "no ellipse fits the edges");
     };
+    // A pupil more than about half hidden by a lid: its visible edge is an arc closed by
+    // the lid's nearly straight margin, and an ellipse through both is not the pupil.
+    // Reported as none rather than as a wrong ellipse.
+    let straight = straight_share(&inliers, 1.0, &mut rng);
+    if straight > 0.38 {
+        return PupilObs::none(
+            glint_list,
+            format!(
+                "pupil cut by a lid ({:.0} % of its edge on one line)",
+                straight * 100.0
+            ),
+        );
+    }
     // Confidence: how much of the outline has edge support, as the share of arcs of
     // about 3 px whose stretch of the ellipse holds an inlier (a count of inliers
     // over the perimeter is lower on diagonal stretches, where the pixel grid gives
@@ -515,6 +528,31 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         coarse: Some(centre),
         rejected: None,
     }
+}
+
+/// The largest share of `pts` within `tol` px of one line (RANSAC over point pairs).
+fn straight_share(pts: &[[f64; 2]], tol: f64, rng: &mut Rng) -> f64 {
+    if pts.len() < 10 {
+        return 0.0;
+    }
+    let n = pts.len() as u64;
+    let mut best = 0usize;
+    for _ in 0..100 {
+        let p = pts[(rng.next_u64() % n) as usize];
+        let q = pts[(rng.next_u64() % n) as usize];
+        let (dx, dy) = (q[0] - p[0], q[1] - p[1]);
+        let len = dx.hypot(dy);
+        if len < 8.0 {
+            continue;
+        }
+        let (nx, ny) = (-dy / len, dx / len);
+        let on = pts
+            .iter()
+            .filter(|r| ((r[0] - p[0]) * nx + (r[1] - p[1]) * ny).abs() < tol)
+            .count();
+        best = best.max(on);
+    }
+    best as f64 / pts.len() as f64
 }
 
 /// The share of `bins` equal steps of the ellipse's parametric angle that hold at
@@ -731,6 +769,50 @@ mod tests {
             }
         }
         Gray::new(w, h, d).expect("size")
+    }
+
+    fn arc(cx: f64, cy: f64, r: f64, from: f64, to: f64, n: usize) -> Vec<[f64; 2]> {
+        (0..n)
+            .map(|k| from + (to - from) * k as f64 / (n - 1) as f64)
+            .map(|t| [cx + r * t.cos(), cy + r * t.sin()])
+            .collect()
+    }
+
+    #[test]
+    fn arc_support_counts_the_covered_share_of_the_outline() {
+        let e = Ellipse {
+            cx: 50.0,
+            cy: 40.0,
+            a: 20.0,
+            b: 20.0,
+            angle_rad: 0.3,
+        };
+        let full = arc(50.0, 40.0, 20.0, 0.0, std::f64::consts::TAU, 200);
+        let half = arc(50.0, 40.0, 20.0, 0.0, std::f64::consts::PI, 100);
+        assert!(arc_support(&e, &full, 40) > 0.99);
+        let h = arc_support(&e, &half, 40);
+        assert!((0.45..=0.55).contains(&h), "{h}");
+    }
+
+    #[test]
+    fn a_lid_cut_pupil_edge_is_found_straight_and_a_whole_one_is_not() {
+        let mut rng = Rng::new(7);
+        // A whole elongated pupil (4:1, flat sides) and a half pupil closed by its chord.
+        let long: Vec<[f64; 2]> = (0..200)
+            .map(|k| k as f64 / 200.0 * std::f64::consts::TAU)
+            .map(|t| [100.0 + 40.0 * t.cos(), 80.0 + 10.0 * t.sin()])
+            .collect();
+        assert!(straight_share(&long, 1.0, &mut rng) < 0.3);
+        let mut cut = arc(
+            100.0,
+            80.0,
+            25.0,
+            std::f64::consts::PI,
+            std::f64::consts::TAU,
+            80,
+        );
+        cut.extend((0..50).map(|k| [75.0 + k as f64, 80.0]));
+        assert!(straight_share(&cut, 1.0, &mut rng) > 0.38);
     }
 
     #[test]

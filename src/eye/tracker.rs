@@ -9,8 +9,8 @@
 //! It reads images and calibrations only.
 
 use super::gaze::{
-    closest_point, cornea_center, optical_axis_paper, optical_axis_refracted, CorneaModel,
-    EyeCameraCalib, Kappa,
+    closest_point, cornea_center, line_gap, optical_axis_paper, optical_axis_refracted,
+    pupil_rays_refracted, CorneaModel, EyeCameraCalib, Kappa,
 };
 use super::pupil::{GlintObs, PupilObs};
 use nalgebra::{Point3, Unit, Vector3};
@@ -45,6 +45,11 @@ pub struct TrackerCalib {
     /// One eye's angular error at full confidence (rad): the spread of the
     /// gaze ray the fusion turns into an attention map.
     pub sigma_eye_rad: f64,
+    /// The most the two cameras' refracted pupil rays may miss each other by, and the
+    /// range of the pupil's depth in front of the cornea centre, for one eye's
+    /// observations to be taken as consistent.
+    pub max_pupil_ray_gap_m: f64,
+    pub pupil_depth_m: (f64, f64),
 }
 
 impl TrackerCalib {
@@ -54,6 +59,10 @@ impl TrackerCalib {
             cornea: CorneaModel::default(),
             rotation_to_cornea_m: 0.0053,
             sigma_eye_rad: 0.6f64.to_radians(),
+            // Consistent observations (eye-eval, 300 frames): gaps under 0.33 mm and
+            // depths 3.7-4.6 mm about the modelled 4.2; people's range is wider.
+            max_pupil_ray_gap_m: 0.0004,
+            pupil_depth_m: (0.003, 0.0055),
         }
     }
 }
@@ -165,6 +174,18 @@ pub fn estimate_eye(
             matched[i] = match_glints(cams[i], &c, r, &obs[i].glints, tol);
         }
         c = cornea_center(cams, [&matched[0], &matched[1]])?;
+    }
+    // The four observations must agree on one eye: the two pupil rays, refracted into
+    // the cornea found from the glints, meet near each other about the pupil's depth in
+    // front of the cornea centre. A pupil misfitted in one camera (a lid-cut pupil, the
+    // iris's edge) or a wrong glint breaks this, and the eye gives no estimate rather
+    // than a wrong one.
+    let rays = pupil_rays_refracted(cams, &c, pupils, &tc.cornea)?;
+    let depth = (closest_point(rays[0], rays[1])? - c).norm();
+    if line_gap(rays[0], rays[1]) > tc.max_pupil_ray_gap_m
+        || !(tc.pupil_depth_m.0..=tc.pupil_depth_m.1).contains(&depth)
+    {
+        return None;
     }
     let optical = match mode {
         GazeMode::Refraction => optical_axis_refracted(cams, &c, pupils, &tc.cornea)?,
