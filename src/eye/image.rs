@@ -188,23 +188,16 @@ impl Gray {
         }
     }
 
-    /// Sobel gradients (gx, gy), zero on the border.
+    /// Sobel gradients (gx, gy) of the whole image, zero on the border.
     pub fn gradients(&self) -> (Vec<f32>, Vec<f32>) {
         let (w, h) = (self.width, self.height);
+        let g = self.gradients_box(0, 0, w, h);
         let mut gx = vec![0.0; w * h];
         let mut gy = vec![0.0; w * h];
-        for y in 1..h - 1 {
-            for x in 1..w - 1 {
-                let p = |dx: isize, dy: isize| {
-                    self.data[(y as isize + dy) as usize * w + (x as isize + dx) as usize]
-                };
-                gx[y * w + x] =
-                    (p(1, -1) + 2.0 * p(1, 0) + p(1, 1) - p(-1, -1) - 2.0 * p(-1, 0) - p(-1, 1))
-                        * 0.125;
-                gy[y * w + x] =
-                    (p(-1, 1) + 2.0 * p(0, 1) + p(1, 1) - p(-1, -1) - 2.0 * p(0, -1) - p(1, -1))
-                        * 0.125;
-            }
+        for (row, y) in (g.y0..g.y0 + g.height).enumerate() {
+            let (from, to) = (row * g.width, y * w + g.x0);
+            gx[to..to + g.width].copy_from_slice(&g.gx[from..from + g.width]);
+            gy[to..to + g.width].copy_from_slice(&g.gy[from..from + g.width]);
         }
         (gx, gy)
     }
@@ -290,5 +283,16 @@ mod tests {
                 assert_eq!(g.at(x, y), want, "{x},{y}");
             }
         }
+        // The whole image's gradients are Sobel's inside and zero on the border.
+        let p = |x: usize, y: usize| img.at(x, y);
+        let (x, y) = (7, 5);
+        let sx = (p(x + 1, y - 1) + 2.0 * p(x + 1, y) + p(x + 1, y + 1)
+            - p(x - 1, y - 1)
+            - 2.0 * p(x - 1, y)
+            - p(x - 1, y + 1))
+            * 0.125;
+        assert!((gx[y * 50 + x] - sx).abs() < 1e-6);
+        assert!((0..50).all(|x| gx[x] == 0.0 && gy[39 * 50 + x] == 0.0));
+        assert!((0..40).all(|y| gx[y * 50] == 0.0 && gy[y * 50 + 49] == 0.0));
     }
 }
