@@ -326,7 +326,9 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         ((coarse[1] + reach).max(0.0) as usize + 1).min(img.height),
     );
     let sm = filled.blur_box(1.0, bx0, by0, bx1, by1);
-    let d0 = img_percentile_ring(&sm, coarse, 0.0, cfg.min_radius_px * 0.75, 0.5);
+    // The pupil's brightness: median and robust spread of the disc at the coarse centre.
+    let mut disc = ring_values(&sm, coarse, 0.0, cfg.min_radius_px * 0.75);
+    let d0 = percentile(&mut disc, 0.5);
     // The surround's brightness from the downscaled image (its ring reaches 1.8 times
     // the largest pupil radius out).
     let to_small = |v: f64| (v + 0.5) / f as f64 - 0.5;
@@ -346,7 +348,7 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     // The pupil's own spread (noise and texture) bounds how far above its median the
     // region may grow: a dark iris, or the lid's shadow beyond it, often lies below a
     // quarter of the way to the skin.
-    let sigma = pupil_spread(&sm, coarse, cfg.min_radius_px * 0.75, d0);
+    let sigma = mad_sigma(&mut disc, d0);
     let dark_thr = d0 + (0.25 * (d1 - d0)).min((5.0 * sigma).max(0.05));
     let Some((centre, r0, prior)) =
         dark_region(&sm, coarse, cfg.min_radius_px, region, dark_thr as f32)
@@ -695,33 +697,17 @@ fn dark_region(
     Some(([mx, my], (n / std::f64::consts::PI).sqrt() + 2.0, moments))
 }
 
-/// 1.4826 times the median absolute deviation from `median` of the pixels within `r`
-/// of `c`: a robust standard deviation of the pupil's brightness.
-fn pupil_spread(img: &Gray, c: [f64; 2], r: f64, median: f64) -> f64 {
-    let mut v = Vec::new();
-    let ri = r.ceil() as isize;
-    let (x0, y0) = (c[0].round() as isize, c[1].round() as isize);
-    for dy in -ri..=ri {
-        for dx in -ri..=ri {
-            let (x, y) = (x0 + dx, y0 + dy);
-            if ((dx * dx + dy * dy) as f64) <= r * r
-                && x >= 0
-                && y >= 0
-                && (x as usize) < img.width
-                && (y as usize) < img.height
-            {
-                v.push((img.at(x as usize, y as usize) as f64 - median).abs());
-            }
-        }
+/// 1.4826 times the median absolute deviation of `v` from `median`: a robust standard
+/// deviation. Reorders `v`.
+fn mad_sigma(v: &mut [f64], median: f64) -> f64 {
+    for x in v.iter_mut() {
+        *x = (*x - median).abs();
     }
-    if v.is_empty() {
-        return 0.0;
-    }
-    let k = (v.len() - 1) / 2;
-    1.4826 * *v.select_nth_unstable_by(k, f64::total_cmp).1
+    1.4826 * percentile(v, 0.5)
 }
 
-fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64 {
+/// The pixels of `img` at distances `r0..=r1` from `c` (rounded to a pixel).
+fn ring_values(img: &Gray, c: [f64; 2], r0: f64, r1: f64) -> Vec<f64> {
     let mut v = Vec::new();
     let r1i = r1.ceil() as isize;
     for dy in -r1i..=r1i {
@@ -736,11 +722,20 @@ fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64
             }
         }
     }
+    v
+}
+
+/// The `q` quantile of `v` (0 when empty), by selection. Reorders `v`.
+fn percentile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
     let k = ((v.len() - 1) as f64 * q) as usize;
     *v.select_nth_unstable_by(k, f64::total_cmp).1
+}
+
+fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64 {
+    percentile(&mut ring_values(img, c, r0, r1), q)
 }
 
 #[cfg(test)]

@@ -9,8 +9,8 @@
 //! It reads images and calibrations only.
 
 use super::gaze::{
-    closest_point, cornea_center, line_gap, optical_axis_paper, optical_axis_refracted,
-    pupil_rays_refracted, CorneaModel, EyeCameraCalib, Kappa,
+    closest_point, cornea_center, line_gap, optical_axis_paper, pupil_rays_refracted, CorneaModel,
+    EyeCameraCalib, Kappa,
 };
 use super::pupil::{GlintObs, PupilObs};
 use nalgebra::{Point3, Unit, Vector3};
@@ -181,14 +181,15 @@ pub fn estimate_eye(
     // iris's edge) or a wrong glint breaks this, and the eye gives no estimate rather
     // than a wrong one.
     let rays = pupil_rays_refracted(cams, &c, pupils, &tc.cornea)?;
-    let depth = (closest_point(rays[0], rays[1])? - c).norm();
+    let pupil = closest_point(rays[0], rays[1])?;
+    let depth = (pupil - c).norm();
     if line_gap(rays[0], rays[1]) > tc.max_pupil_ray_gap_m
         || !(tc.pupil_depth_m.0..=tc.pupil_depth_m.1).contains(&depth)
     {
         return None;
     }
     let optical = match mode {
-        GazeMode::Refraction => optical_axis_refracted(cams, &c, pupils, &tc.cornea)?,
+        GazeMode::Refraction => Unit::try_new(pupil - c, 1e-9)?,
         GazeMode::Paper => {
             // Per camera the glint of the LED nearest to it (the paper's single glint).
             let mut g = [[0.0; 2]; 2];
