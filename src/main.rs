@@ -4,6 +4,7 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     one_inference_thread_for_the_pipeline();
+    keep_freed_memory();
     match gazegrasp::cli::run(std::env::args_os()) {
         Ok(code) => code,
         Err(e) => {
@@ -28,5 +29,25 @@ fn one_inference_thread_for_the_pipeline() {
         .any(|v| std::env::var_os(v).is_some());
     if pipeline && !chosen {
         std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+}
+
+/// glibc serves allocations over 128 KiB (a 400x400 image) from fresh `mmap`s, whose
+/// pages fault in zeroed on first write and go back to the kernel on free: the eye
+/// tracker's per-frame images paid that on every frame. A higher threshold keeps
+/// freed blocks in the heap for the next frame.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn mallopt(param: i32, value: i32) -> i32;
+        }
+        const M_TRIM_THRESHOLD: i32 = -1;
+        const M_MMAP_THRESHOLD: i32 = -3;
+        // SAFETY: mallopt only sets allocator tunables; called before any thread starts.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 64 << 20);
+            mallopt(M_TRIM_THRESHOLD, 256 << 20);
+        }
     }
 }

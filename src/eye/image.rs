@@ -128,10 +128,12 @@ impl Gray {
         let mut padded = vec![0.0f32; bw + 2 * r];
         for y in ty0..ty1 {
             let row = &self.data[y * w..(y + 1) * w];
-            for (i, p) in padded.iter_mut().enumerate() {
-                let x = (x0 + i).saturating_sub(r).min(w - 1);
-                *p = row[x];
-            }
+            // Source columns x0 - r .. x1 + r, edge values beyond the image.
+            let (sx0, sx1) = (x0.saturating_sub(r), (x1 + r).min(w));
+            let lead = r - (x0 - sx0);
+            padded[..lead].fill(row[0]);
+            padded[lead..lead + (sx1 - sx0)].copy_from_slice(&row[sx0..sx1]);
+            padded[lead + (sx1 - sx0)..].fill(row[w - 1]);
             let o = &mut tmp[(y - ty0) * bw..(y - ty0 + 1) * bw];
             for (j, &kv) in k.iter().enumerate() {
                 for (a, b) in o.iter_mut().zip(&padded[j..j + bw]) {

@@ -6,7 +6,7 @@
 //! inner side), and a robust ellipse fit (direct least squares inside
 //! RANSAC) with a confidence.
 
-use super::ellipse::{fit, Ellipse};
+use super::ellipse::{fit, Conic, Ellipse};
 use super::image::Gray;
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -92,26 +92,33 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64) -> Option<(usize, usize, f
     let q = sorted.len() * 3 / 4;
     let beta = sorted.select_nth_unstable_by(q, f32::total_cmp).1.max(1e-4);
     // The strong gradients, once: where they are, their direction and magnitude.
-    let strong: Vec<(usize, usize, f64, f64, f64)> = (1..h.saturating_sub(1))
-        .flat_map(|y| (1..w.saturating_sub(1)).map(move |x| (x, y)))
-        .filter_map(|(x, y)| {
+    let mut strong: Vec<(u32, u32, f32, f32, f32)> = Vec::with_capacity(w * h / 4 + 1);
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w.saturating_sub(1) {
             let i = y * w + x;
             let g = mags[i];
-            (g > beta).then(|| (x, y, (gx[i] / g) as f64, (gy[i] / g) as f64, g as f64))
-        })
-        .collect();
+            if g > beta {
+                strong.push((x as u32, y as u32, gx[i] / g, gy[i] / g, g));
+            }
+        }
+    }
     let mut total = vec![0.0f64; w * h];
-    let mut o = vec![0.0f64; w * h];
-    let mut m = vec![0.0f64; w * h];
+    let mut o = vec![0.0f32; w * h];
+    let mut m = vec![0.0f32; w * h];
+    let mut f = Gray {
+        width: w,
+        height: h,
+        data: vec![0.0; w * h],
+    };
     for &n in radii {
         o.fill(0.0);
         m.fill(0.0);
-        let nf = n as f64;
+        let nf = n as f32;
         for &(x, y, ux, uy, g) in &strong {
             // The gradient points from dark to bright: a dark centre lies
             // against it.
-            let px = x as isize - round(ux * nf);
-            let py = y as isize - round(uy * nf);
+            let px = x as isize - round((ux * nf) as f64);
+            let py = y as isize - round((uy * nf) as f64);
             if px < 0 || py < 0 || px >= w as isize || py >= h as isize {
                 continue;
             }
@@ -121,22 +128,24 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64) -> Option<(usize, usize, f
         }
         let kn = if n == 1 { 9.9 } else { 8.0 };
         let sigma = 0.25 * n as f64;
-        let mut f = Gray {
-            width: w,
-            height: h,
-            data: vec![0.0; w * h],
-        };
-        let whole = (alpha.fract() == 0.0 && alpha.abs() < 16.0).then_some(alpha as i32);
-        for i in 0..w * h {
-            if o[i] == 0.0 {
-                continue;
+        let power = |on: f32| -> f32 {
+            if alpha == 2.0 {
+                on * on
+            } else if alpha == 1.0 {
+                on
+            } else {
+                on.powf(alpha as f32)
             }
-            let on = o[i].min(kn) / kn;
-            let p = whole.map(|a| on.powi(a)).unwrap_or_else(|| on.powf(alpha));
-            f.data[i] = ((m[i] / kn) * p) as f32;
+        };
+        for ((d, &oi), &mi) in f.data.iter_mut().zip(&o).zip(&m) {
+            *d = if oi == 0.0 {
+                0.0
+            } else {
+                (mi / kn) * power(oi.min(kn) / kn)
+            };
         }
-        let f = f.blur(sigma.max(0.5));
-        for (t, v) in total.iter_mut().zip(&f.data) {
+        let fb = f.blur(sigma.max(0.5));
+        for (t, v) in total.iter_mut().zip(&fb.data) {
             *t += *v as f64;
         }
     }
@@ -157,11 +166,14 @@ fn round(v: f64) -> isize {
     }
 }
 
-/// Bright, small blobs: glint candidates, with sub-pixel centroids.
-fn glints(img: &Gray) -> Vec<GlintObs> {
-    // Mean and variance in one pass: f32 lanes over rows (which vectorise), f64 across.
+/// Bright, small blobs (glint candidates, with sub-pixel centroids) and the image's
+/// darkest and brightest values (NaN when any pixel is).
+fn glints(img: &Gray) -> (Vec<GlintObs>, f32, f32) {
+    // Mean, variance and range in one pass: f32 lanes over rows (which vectorise), f64
+    // across.
     let n = img.data.len() as f64;
     let (mut s1, mut s2) = (0.0f64, 0.0f64);
+    let (mut lo, mut hi) = ([f32::INFINITY; 8], [f32::NEG_INFINITY; 8]);
     for row in img.data.chunks(img.width) {
         let mut a = [0.0f32; 8];
         let mut b = [0.0f32; 8];
@@ -170,24 +182,54 @@ fn glints(img: &Gray) -> Vec<GlintObs> {
             for k in 0..8 {
                 a[k] += c[k];
                 b[k] += c[k] * c[k];
+                lo[k] = if c[k] < lo[k] { c[k] } else { lo[k] };
+                hi[k] = if c[k] > hi[k] { c[k] } else { hi[k] };
             }
         }
         for &v in lanes.remainder() {
             a[0] += v;
             b[0] += v * v;
+            lo[0] = lo[0].min(v);
+            hi[0] = hi[0].max(v);
         }
         s1 += a.iter().map(|&v| v as f64).sum::<f64>();
         s2 += b.iter().map(|&v| v as f64).sum::<f64>();
     }
+    if s1.is_nan() {
+        return (Vec::new(), f32::NAN, f32::NAN);
+    }
+    let lo = lo.iter().copied().fold(f32::INFINITY, f32::min);
+    let hi = hi.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let mean = s1 / n;
     let var = (s2 / n - mean * mean).max(0.0);
     // Saturated glints must pass even when a dark frame or bright skin widens the spread.
     let thr = (mean + 5.0 * var.sqrt()).clamp(0.75, 0.95) as f32;
     let (w, h) = (img.width, img.height);
-    let mut seen = vec![false; w * h];
+    // Most of a frame is below the threshold: it is scanned eight pixels at a time,
+    // and the visited mask is made at the first bright pixel.
+    let mut seen: Vec<bool> = Vec::new();
     let mut out = Vec::new();
-    for start in 0..w * h {
-        if seen[start] || img.data[start] < thr {
+    let mut start = 0;
+    while start < w * h {
+        if start % 8 == 0 && start + 8 <= w * h {
+            let mut any = false;
+            for &v in &img.data[start..start + 8] {
+                any |= v >= thr;
+            }
+            if !any {
+                start += 8;
+                continue;
+            }
+        }
+        start += 1;
+        let start = start - 1;
+        if img.data[start] < thr {
+            continue;
+        }
+        if seen.is_empty() {
+            seen = vec![false; w * h];
+        }
+        if seen[start] {
             continue;
         }
         let mut stack = vec![start];
@@ -226,7 +268,7 @@ fn glints(img: &Gray) -> Vec<GlintObs> {
             });
         }
     }
-    out
+    (out, lo, hi)
 }
 
 /// Whether the blob at (`x`, `y`) of `area` pixels is a specular spot: its peak at
@@ -254,14 +296,8 @@ fn stands_out(img: &Gray, x: f64, y: f64, area: usize) -> bool {
 
 /// Detects the pupil and glints in `img`.
 pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
-    let glint_list = glints(img);
+    let (glint_list, lo, hi) = glints(img);
     // Reject images with no contrast at once (black, white, flat).
-    let (lo, hi) = img
-        .data
-        .iter()
-        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| {
-            (a.min(v), b.max(v))
-        });
     if hi - lo <= 0.05 || hi.is_nan() || lo.is_nan() {
         return PupilObs::none(glint_list, "no contrast");
     }
@@ -395,8 +431,21 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     }
     let grad = sm.gradients_box(x0 - 2, y0 - 2, x1 + 3, y1 + 3);
     let mut pts: Vec<[f64; 2]> = Vec::new();
+    let (ca, sa) = (prior.angle_rad.cos(), prior.angle_rad.sin());
+    let (ia, ib) = (1.0 / prior.a, 1.0 / prior.b.max(1.0));
+    // The sub-pixel offset moves an edge at most half a pixel, so a pixel whose own
+    // position is this far outside the band around the prior ellipse cannot pass.
+    let slack = 0.5 * ia.max(ib);
+    let (rho_lo, rho_hi) = ((0.75 - slack).max(0.0).powi(2), (1.3 + slack).powi(2));
     for y in y0..=y1 {
+        let dy = y as f64 - centre[1];
         for x in x0..=x1 {
+            let dx = x as f64 - centre[0];
+            let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
+            let rho2 = u * u + v * v;
+            if rho2 < rho_lo || rho2 > rho_hi {
+                continue;
+            }
             let (gx, gy) = grad.at(x, y);
             let m0 = (gx * gx + gy * gy).sqrt();
             if m0 < 0.01 {
@@ -422,11 +471,7 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             let (dx, dy) = (px - centre[0], py - centre[1]);
             let r = (dx * dx + dy * dy).sqrt();
             // Near the outline of the dark region's moment ellipse.
-            let (ca, sa) = (prior.angle_rad.cos(), prior.angle_rad.sin());
-            let (u, v) = (
-                (dx * ca + dy * sa) / prior.a,
-                (-dx * sa + dy * ca) / prior.b.max(1.0),
-            );
+            let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
             let rho = (u * u + v * v).sqrt();
             if !(0.75..=1.3).contains(&rho) {
                 continue;
@@ -456,7 +501,7 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     }
     // RANSAC over 5-point fits, then a refit on the inliers.
     let mut rng = Rng::new(pts.len() as u64);
-    let mut best: Vec<usize> = Vec::new();
+    let mut best: Option<(Conic, usize)> = None;
     for _ in 0..cfg.ransac_iterations {
         let sample: Vec<[f64; 2]> = (0..5)
             .map(|_| pts[(rng.next_u64() % pts.len() as u64) as usize])
@@ -470,14 +515,31 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         {
             continue;
         }
-        let inl: Vec<usize> = (0..pts.len())
-            .filter(|&k| c.sampson(pts[k][0], pts[k][1]) < cfg.inlier_px)
-            .collect();
-        if inl.len() > best.len() {
-            best = inl;
+        // Counting stops once the misses leave too few points to beat the best.
+        let beat = best.as_ref().map_or(0, |b| b.1);
+        let (mut count, mut misses) = (0, 0);
+        for p in &pts {
+            if c.sampson(p[0], p[1]) < cfg.inlier_px {
+                count += 1;
+            } else {
+                misses += 1;
+                if pts.len() - misses <= beat {
+                    break;
+                }
+            }
+        }
+        if count > beat || best.is_none() {
+            best = Some((c, count));
         }
     }
-    let mut inliers: Vec<[f64; 2]> = best.iter().map(|&k| pts[k]).collect();
+    let mut inliers: Vec<[f64; 2]> = match &best {
+        Some((c, _)) => pts
+            .iter()
+            .copied()
+            .filter(|p| c.sampson(p[0], p[1]) < cfg.inlier_px)
+            .collect(),
+        None => Vec::new(),
+    };
     let mut ellipse = None;
     for _ in 0..2 {
         let Some(c) = fit(&inliers) else { break };
@@ -634,9 +696,26 @@ fn dark_region(
     if best >= thr {
         return None;
     }
-    let mut seen = vec![false; w * h];
+    // Visited pixels, in the box of side 2 max_r around `c` that the region cannot leave.
+    let reach = max_r.max(seed_r).ceil() as usize + 1;
+    let (ox, oy) = (
+        (c[0].round().max(0.0) as usize).saturating_sub(reach),
+        (c[1].round().max(0.0) as usize).saturating_sub(reach),
+    );
+    let (vw, vh) = (
+        (c[0].round().max(0.0) as usize + reach + 1)
+            .min(w)
+            .max(ox + 1)
+            - ox,
+        (c[1].round().max(0.0) as usize + reach + 1)
+            .min(h)
+            .max(oy + 1)
+            - oy,
+    );
+    let mut seen = vec![false; vw * vh];
+    let at = |x: usize, y: usize| (y - oy) * vw + (x - ox);
     let mut stack = vec![(sx0, sy0)];
-    seen[sy0 * w + sx0] = true;
+    seen[at(sx0, sy0)] = true;
     let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
     let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
     while let Some((x, y)) = stack.pop() {
@@ -653,10 +732,11 @@ fn dark_region(
             (x, y.wrapping_sub(1)),
             (x, y + 1),
         ] {
-            if nx >= w || ny >= h || seen[ny * w + nx] {
+            if nx >= w || ny >= h {
                 continue;
             }
-            if (nx as f64 - c[0]).hypot(ny as f64 - c[1]) > max_r {
+            let (fx, fy) = (nx as f64 - c[0], ny as f64 - c[1]);
+            if fx * fx + fy * fy > max_r * max_r || seen[at(nx, ny)] {
                 continue;
             }
             // Grow only through pixels whose 2-px cross is dark too, so thin
@@ -675,7 +755,7 @@ fn dark_region(
                 && dark(ix, iy - 2)
                 && dark(ix, iy + 2)
             {
-                seen[ny * w + nx] = true;
+                seen[at(nx, ny)] = true;
                 stack.push((nx, ny));
             }
         }
