@@ -209,63 +209,56 @@ fn glints(img: &Gray) -> (Vec<GlintObs>, f32, f32) {
     // and the visited mask is made at the first bright pixel.
     let mut seen: Vec<bool> = Vec::new();
     let mut out = Vec::new();
-    let mut start = 0;
-    while start < w * h {
-        if start % 8 == 0 && start + 8 <= w * h {
-            let mut any = false;
-            for &v in &img.data[start..start + 8] {
-                any |= v >= thr;
-            }
-            if !any {
-                start += 8;
+    for (k, chunk) in img.data.chunks(8).enumerate() {
+        // Without a short circuit, so that the test vectorises.
+        if !chunk.iter().fold(false, |any, &v| any | (v >= thr)) {
+            continue;
+        }
+        for start in k * 8..k * 8 + chunk.len() {
+            if img.data[start] < thr {
                 continue;
             }
-        }
-        start += 1;
-        let start = start - 1;
-        if img.data[start] < thr {
-            continue;
-        }
-        if seen.is_empty() {
-            seen = vec![false; w * h];
-        }
-        if seen[start] {
-            continue;
-        }
-        let mut stack = vec![start];
-        seen[start] = true;
-        let (mut sx, mut sy, mut sw, mut area) = (0.0, 0.0, 0.0, 0usize);
-        while let Some(i) = stack.pop() {
-            let (x, y) = (i % w, i / w);
-            let wv = (img.data[i] - thr * 0.8) as f64;
-            sx += wv * x as f64;
-            sy += wv * y as f64;
-            sw += wv;
-            area += 1;
-            for (nx, ny) in [
-                (x.wrapping_sub(1), y),
-                (x + 1, y),
-                (x, y.wrapping_sub(1)),
-                (x, y + 1),
-            ] {
-                if nx < w && ny < h {
-                    let j = ny * w + nx;
-                    if !seen[j] && img.data[j] >= thr {
-                        seen[j] = true;
-                        stack.push(j);
+            if seen.is_empty() {
+                seen = vec![false; w * h];
+            }
+            if seen[start] {
+                continue;
+            }
+            let mut stack = vec![start];
+            seen[start] = true;
+            let (mut sx, mut sy, mut sw, mut area) = (0.0, 0.0, 0.0, 0usize);
+            while let Some(i) = stack.pop() {
+                let (x, y) = (i % w, i / w);
+                let wv = (img.data[i] - thr * 0.8) as f64;
+                sx += wv * x as f64;
+                sy += wv * y as f64;
+                sw += wv;
+                area += 1;
+                for (nx, ny) in [
+                    (x.wrapping_sub(1), y),
+                    (x + 1, y),
+                    (x, y.wrapping_sub(1)),
+                    (x, y + 1),
+                ] {
+                    if nx < w && ny < h {
+                        let j = ny * w + nx;
+                        if !seen[j] && img.data[j] >= thr {
+                            seen[j] = true;
+                            stack.push(j);
+                        }
                     }
                 }
+                if area > 400 {
+                    break;
+                }
             }
-            if area > 400 {
-                break;
+            if (1..=150).contains(&area) && sw > 0.0 && stands_out(img, sx / sw, sy / sw, area) {
+                out.push(GlintObs {
+                    x: sx / sw,
+                    y: sy / sw,
+                    area_px: area,
+                });
             }
-        }
-        if (1..=150).contains(&area) && sw > 0.0 && stands_out(img, sx / sw, sy / sw, area) {
-            out.push(GlintObs {
-                x: sx / sw,
-                y: sy / sw,
-                area_px: area,
-            });
         }
     }
     (out, lo, hi)
@@ -698,20 +691,13 @@ fn dark_region(
     }
     // Visited pixels, in the box of side 2 max_r around `c` that the region cannot leave.
     let reach = max_r.max(seed_r).ceil() as usize + 1;
-    let (ox, oy) = (
-        (c[0].round().max(0.0) as usize).saturating_sub(reach),
-        (c[1].round().max(0.0) as usize).saturating_sub(reach),
-    );
-    let (vw, vh) = (
-        (c[0].round().max(0.0) as usize + reach + 1)
-            .min(w)
-            .max(ox + 1)
-            - ox,
-        (c[1].round().max(0.0) as usize + reach + 1)
-            .min(h)
-            .max(oy + 1)
-            - oy,
-    );
+    // Along one axis: the box's first pixel and its length (at least one).
+    let span = |c: f64, n: usize| {
+        let ci = c.round().max(0.0) as usize;
+        let o = ci.saturating_sub(reach);
+        (o, (ci + reach + 1).min(n).max(o + 1) - o)
+    };
+    let ((ox, vw), (oy, vh)) = (span(c[0], w), span(c[1], h));
     let mut seen = vec![false; vw * vh];
     let at = |x: usize, y: usize| (y - oy) * vw + (x - ox);
     let mut stack = vec![(sx0, sy0)];
