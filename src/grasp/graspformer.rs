@@ -117,9 +117,10 @@ pub struct GraspFormer {
     pyramid: FusionPyramid,
     head_hidden: Linear,
     /// The four 1x1 heads: quality, cos 2θ, sin 2θ, width, each as `patch_size^2`
-    /// sub-pixels. Quality and width start near the share of pixels that are grasps
-    /// (biases of -3 and -2.5 before the sigmoid), so training does not spend its first
-    /// thousands of steps walking the biases down from 0.5.
+    /// sub-pixels. Quality starts near the share of pixels that are grasps (a bias of -3
+    /// before the sigmoid) and width, scored on grasp pixels only, mid-range (0.5, 75 px),
+    /// so training does not spend its first thousands of steps walking the biases: AdamW
+    /// moves a bias by about the learning rate a step.
     heads: [Linear; 4],
     upscale: usize,
 }
@@ -156,7 +157,7 @@ impl GraspFormer {
                 linear_with_bias(hd * 4, p * p, Some(-3.0), vb.pp("head.quality"))?,
                 linear_with_bias(hd * 4, p * p, Some(0.0), vb.pp("head.cos2"))?,
                 linear_with_bias(hd * 4, p * p, Some(0.0), vb.pp("head.sin2"))?,
-                linear_with_bias(hd * 4, p * p, Some(-2.5), vb.pp("head.width"))?,
+                linear_with_bias(hd * 4, p * p, Some(0.0), vb.pp("head.width"))?,
             ],
             upscale: p,
         })

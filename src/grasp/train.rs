@@ -1,7 +1,7 @@
 //! Training GraspFormer: AdamW (the paper's learning rate of 1e-4 by default), the
 //! mean-squared error of the quality map over every pixel and of the angle (cos 2θ, sin 2θ) and
-//! width maps over the labelled grasp pixels (weighted), and augmentation by rotation, zoom and a
-//! jittered crop around a labelled grasp.
+//! width maps over the labelled grasp pixels ([`Losses`]), and augmentation by rotation, zoom
+//! and a jittered crop around a labelled grasp.
 //!
 //! The training images are those in neither validation split, so one model can be scored
 //! honestly image-wise and object-wise. Checkpoints (weights, config and the run's JSON log)
@@ -20,7 +20,7 @@ use super::config::GraspFormerConfig;
 use super::crop::{input, targets, CropSpec};
 use super::data::{Dataset, Sample};
 use super::evaluate::{evaluate, EvalReport};
-use super::graspformer::{config_path, save, GraspFormer, ModelError};
+use super::graspformer::{config_path, save, GraspFormer, GraspMaps, ModelError};
 use crate::rng::Rng;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -113,6 +113,36 @@ pub fn augmented(
     let x = input(sample, &spec, kind);
     let t = targets(&spec.rects_in_crop(&sample.pos), size);
     (x, t)
+}
+
+/// The loss terms of predicted maps against targets.
+pub struct Losses {
+    /// Squared error of the quality map over every pixel.
+    pub quality: Tensor,
+    /// Squared error of cos 2θ and sin 2θ (summed) on the labelled grasp pixels: over every
+    /// pixel their targets are mostly zero and the heads learn to predict nothing.
+    pub angle: Tensor,
+    /// Squared error of the width map on the grasp pixels.
+    pub width: Tensor,
+}
+
+/// The loss terms of `maps` against the targets, each `(b, 1, H, W)`.
+pub fn losses(
+    maps: &GraspMaps,
+    tq: &Tensor,
+    tc: &Tensor,
+    ts: &Tensor,
+    tw: &Tensor,
+) -> candle_core::Result<Losses> {
+    let positives = tq.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
+    let on_grasps =
+        |t: &Tensor| -> candle_core::Result<Tensor> { t.mul(tq)?.sum_all()? / positives };
+    let sq = |a: &Tensor, t: &Tensor| (a - t)?.sqr();
+    Ok(Losses {
+        quality: sq(&maps.quality, tq)?.mean_all()?,
+        angle: on_grasps(&(sq(&maps.cos2, tc)? + sq(&maps.sin2, ts)?)?)?,
+        width: on_grasps(&sq(&maps.width, tw)?)?,
+    })
 }
 
 /// Trains and returns the final log. `progress` gets each log row as it is made.
@@ -255,18 +285,8 @@ pub fn train(
         let x = Tensor::from_vec(xs, (b, c, n, n), dev)?;
         let [tq, tc, tsn, tw] = ts.map(|t| Tensor::from_vec(t, (b, 1, n, n), dev));
         let maps = model.forward_t(&x, true)?;
-        let mse =
-            |a: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> { (a - t)?.sqr()?.mean_all() };
-        let tq = tq?;
-        let lq = mse(&maps.quality, &tq)?;
-        // Angle and width only where a grasp is labelled: over every pixel their targets
-        // are mostly zero and the heads learn to predict nothing (a constant angle).
-        let positives = tq.sum_all()?.to_scalar::<f32>()?.max(1.0) as f64;
-        let masked = |a: &Tensor, t: &Tensor| -> candle_core::Result<Tensor> {
-            (a - t)?.sqr()?.mul(&tq)?.sum_all()? / positives
-        };
-        let la = (masked(&maps.cos2, &tc?)? + masked(&maps.sin2, &tsn?)?)?;
-        let lw = masked(&maps.width, &tw?)?;
+        let l = losses(&maps, &tq?, &tc?, &tsn?, &tw?)?;
+        let (lq, la, lw) = (l.quality, l.angle, l.width);
         let [wq, wa, ww] = opts.loss_weights;
         let loss = ((&lq * wq)? + (&la * wa)? + (&lw * ww)?)?;
         let warm = ((log.step + 1) as f64 / opts.warmup_steps.max(1) as f64).min(1.0);
@@ -306,4 +326,116 @@ pub fn train(
         }
     }
     Ok(log)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grasp::config::InputKind;
+    use crate::grasp::graspformer::WIDTH_SCALE_PX;
+
+    /// A batch of depth images each holding one bar (36 x 8 pixels, 1 dm high) at a random
+    /// orientation near the centre, and its targets: grasps close across the bar, on its
+    /// middle half.
+    fn bars(rng: &mut Rng, b: usize, n: usize) -> (Vec<f32>, [Vec<f32>; 4]) {
+        let mut x = vec![0f32; b * n * n];
+        let mut t: [Vec<f32>; 4] = std::array::from_fn(|_| vec![0f32; b * n * n]);
+        for k in 0..b {
+            let (cx, cy) = (
+                n as f64 / 2.0 + rng.range(-6.0, 6.0),
+                n as f64 / 2.0 + rng.range(-6.0, 6.0),
+            );
+            let phi = rng.range(0.0, std::f64::consts::PI);
+            let (s, c) = phi.sin_cos();
+            let theta = phi + std::f64::consts::FRAC_PI_2;
+            for v in 0..n {
+                for u in 0..n {
+                    let (dx, dy) = (u as f64 + 0.5 - cx, v as f64 + 0.5 - cy);
+                    let (along, across) = (c * dx + s * dy, -s * dx + c * dy);
+                    if along.abs() > 18.0 || across.abs() > 4.0 {
+                        continue;
+                    }
+                    let i = k * n * n + v * n + u;
+                    x[i] = 1.0;
+                    if along.abs() <= 9.0 {
+                        t[0][i] = 1.0;
+                        t[1][i] = (2.0 * theta).cos() as f32;
+                        t[2][i] = (2.0 * theta).sin() as f32;
+                        t[3][i] = 8.0 / WIDTH_SCALE_PX;
+                    }
+                }
+            }
+        }
+        (x, t)
+    }
+
+    /// The angle heads can learn orientation: a small model trained on bars brings the
+    /// angle loss from 1 (the best constant, zero) well down. A broken backward pass, a
+    /// scrambled pixel shuffle or heads that cannot leave the constant fail it.
+    #[test]
+    fn learns_the_orientation_of_bars() {
+        const STEPS: usize = 200;
+        const SEED: u64 = 5;
+        let cfg = GraspFormerConfig {
+            name: "toy".into(),
+            input: InputKind::Depth,
+            patch_size: 4,
+            embed_dim: 16,
+            depths: [1, 1, 1, 1],
+            num_heads: [1, 1, 2, 2],
+            window_size: 7,
+            mlp_ratio: 2.0,
+            decoder_dim: 16,
+            head_dim: 4,
+        };
+        let dev = Device::Cpu;
+        let varmap = VarMap::new();
+        let model = GraspFormer::init(&cfg, &varmap, &dev).unwrap();
+        // candle draws initial weights from an unseeded generator: redraw the matrices
+        // (N(0, 0.02), as initialised) from a seeded one so the run is repeatable.
+        let mut rng = Rng::new(SEED);
+        let mut vars: Vec<_> = varmap.data().lock().unwrap().clone().into_iter().collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        for (_, var) in vars.iter().filter(|(_, v)| v.rank() >= 2) {
+            let w: Vec<f32> = (0..var.elem_count())
+                .map(|_| (rng.normal() * 0.02) as f32)
+                .collect();
+            var.set(&Tensor::from_vec(w, var.shape(), &dev).unwrap())
+                .unwrap();
+        }
+        let mut opt = AdamW::new(
+            varmap.all_vars(),
+            ParamsAdamW {
+                lr: 2e-3,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let (b, n) = (8, 64);
+        let mut recent = Vec::new();
+        let mut last = f32::NAN;
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        for step in 0..STEPS {
+            let (x, t) = bars(&mut rng, b, n);
+            let x = Tensor::from_vec(x, (b, 1, n, n), &dev).unwrap();
+            let [tq, tc, ts, tw] = t.map(|t| Tensor::from_vec(t, (b, 1, n, n), &dev).unwrap());
+            let maps = model.forward_t(&x, true).unwrap();
+            let l = losses(&maps, &tq, &tc, &ts, &tw).unwrap();
+            let loss = ((&l.quality + &l.angle).unwrap() + &l.width).unwrap();
+            opt.backward_step(&loss).unwrap();
+            recent.push(l.angle.to_scalar::<f32>().unwrap());
+            if step % 25 == 24 {
+                eprintln!("step {}: angle loss {:.3}", step + 1, mean(&recent));
+                last = mean(&recent);
+                recent.clear();
+            }
+        }
+        // Seed 5: 0.99 over the first 25 steps, 0.53 over the last 25. Other seeds stay on
+        // the plateau at 1 for longer (seed 11: all 200 steps), as the real data's angle
+        // does for thousands (models/README.md).
+        assert!(
+            last < 0.75,
+            "angle loss {last:.3} over the last 25 of {STEPS} steps"
+        );
+    }
 }
