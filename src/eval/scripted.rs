@@ -257,10 +257,7 @@ pub fn pick_with(
         }
     };
     let mut arm = SimArm::new(world);
-    // Let everything come to rest.
-    for _ in 0..200 {
-        arm.world.step();
-    }
+    arm.world.settle();
     let z0 = arm.world.object_com(index).z;
     let planned = plan(&arm.world);
     let (grasp, yaw) = match planned {

@@ -346,9 +346,7 @@ fn object_centre(world: &SimWorld, i: usize) -> Point3<f64> {
 
 fn settled_world(scene: &Scene, robot: &RobotModel, sim: &SimConfig) -> Result<SimWorld> {
     let mut w = SimWorld::new(scene, robot.clone(), sim.clone())?;
-    for _ in 0..200 {
-        w.step();
-    }
+    w.settle();
     Ok(w)
 }
 

@@ -152,6 +152,9 @@ pub struct ContactReport {
     pub other_n: f64,
 }
 
+/// Physics steps a freshly placed world gets to come to rest ([`SimWorld::settle`]).
+pub const SETTLE_STEPS: usize = 200;
+
 pub struct SimWorld {
     pub cfg: SimConfig,
     pub physics: PhysicsWorld,
@@ -268,6 +271,14 @@ impl SimWorld {
 
     pub fn steps(&self) -> u64 {
         self.steps
+    }
+
+    /// Lets a freshly placed world come to rest: [`SETTLE_STEPS`] steps, the same for the
+    /// study and the scripted picks (the grasp dataset's physics check).
+    pub fn settle(&mut self) {
+        for _ in 0..SETTLE_STEPS {
+            self.step();
+        }
     }
 
     /// Advances the world by one step.
