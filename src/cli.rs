@@ -254,6 +254,10 @@ enum Command {
         /// Side of the square training crops, in pixels.
         #[arg(long, default_value_t = 224)]
         size: usize,
+        /// Crop pixels per image pixel (the zoom, jittered by 15% in training); stored in the
+        /// model's config, so evaluation and the pipeline take their crops at the same zoom.
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
         #[arg(long, default_value_t = 1e-4)]
         lr: f64,
         #[arg(long, default_value_t = 100)]
@@ -638,6 +642,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             steps,
             batch,
             size,
+            scale,
             lr,
             checkpoint_every,
             seed,
@@ -646,12 +651,16 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             use crate::grasp::{GraspFormerConfig, InputKind};
             let kind = InputKind::parse(&input)
                 .with_context(|| format!("--input {input}: expected depth, rgb or rgbd"))?;
-            let cfg = GraspFormerConfig::preset(&config, kind).with_context(|| {
+            let mut cfg = GraspFormerConfig::preset(&config, kind).with_context(|| {
                 format!(
                     "--config {config}: expected one of {}",
                     GraspFormerConfig::PRESETS.join(", ")
                 )
             })?;
+            if !(scale.is_finite() && (0.1..=4.0).contains(&scale)) {
+                bail!("--scale {scale}: must be in [0.1, 4]");
+            }
+            cfg.input_scale = scale;
             if batch == 0 || steps == 0 {
                 bail!("--batch and --steps must be at least 1");
             }

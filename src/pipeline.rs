@@ -576,10 +576,14 @@ impl<'m> Pipeline<'m> {
 
         // The network's input: a crop around the gaze, inside the image.
         let p = Instant::now();
-        let half = self.cfg.crop_px as f64 / 2.0;
+        // Its half side in image pixels, at the zoom the model was trained at.
+        let scale = self.model.config.input_scale;
+        let half = (self.cfg.crop_px as f64 / 2.0 / scale)
+            .min(frame.width as f64 / 2.0)
+            .min(frame.height as f64 / 2.0);
         let cx = u.round().clamp(half, frame.width as f64 - half);
         let cy = v.round().clamp(half, frame.height as f64 - half);
-        let spec = CropSpec::centred(cx, cy, self.cfg.crop_px);
+        let spec = CropSpec::centred(cx, cy, self.cfg.crop_px).zoomed(scale);
         let sample = Sample {
             name: String::new(),
             width: frame.width,

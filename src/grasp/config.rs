@@ -68,6 +68,18 @@ pub struct GraspFormerConfig {
     pub decoder_dim: usize,
     /// The heads' hidden 1x1 layer has `4 * head_dim` channels.
     pub head_dim: usize,
+    /// Crop pixels per image pixel: the zoom the model was trained at, and so the zoom its
+    /// input is taken at (0.5: a 224-pixel input covers 448 image pixels).
+    #[serde(default = "unit_scale")]
+    pub input_scale: f64,
+    /// A LayerNorm on the fusion pyramid's output, so the heads see features of unit scale
+    /// from the first step (models trained before it have none).
+    #[serde(default)]
+    pub decoder_norm: bool,
+}
+
+fn unit_scale() -> f64 {
+    1.0
 }
 
 impl GraspFormerConfig {
@@ -93,6 +105,8 @@ impl GraspFormerConfig {
             mlp_ratio: 4.0,
             decoder_dim,
             head_dim: 16,
+            input_scale: 1.0,
+            decoder_norm: true,
         })
     }
 
@@ -125,6 +139,9 @@ impl GraspFormerConfig {
         }
         if self.mlp_ratio.is_nan() || self.mlp_ratio <= 0.0 {
             return Err(format!("mlp_ratio {} must be positive", self.mlp_ratio));
+        }
+        if !(self.input_scale.is_finite() && self.input_scale > 0.0) {
+            return Err(format!("input_scale {} must be positive", self.input_scale));
         }
         if self.decoder_dim == 0 || self.head_dim == 0 {
             return Err("decoder_dim and head_dim must be positive".into());

@@ -34,6 +34,11 @@ impl CropSpec {
         }
     }
 
+    /// The same crop at `scale` crop pixels per source pixel.
+    pub fn zoomed(self, scale: f64) -> Self {
+        Self { scale, ..self }
+    }
+
     /// Source pixel of crop pixel `(u, v)`.
     pub fn to_source(&self, u: f64, v: f64) -> (f64, f64) {
         let half = self.size as f64 / 2.0;

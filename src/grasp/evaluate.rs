@@ -71,12 +71,12 @@ pub fn detect(
         .collect())
 }
 
-/// The validation crop of a sample.
-pub fn val_crop(sample: &Sample, size: usize) -> Option<CropSpec> {
+/// The validation crop of a sample, at the model's `scale`.
+pub fn val_crop(sample: &Sample, size: usize, scale: f64) -> Option<CropSpec> {
     sample
         .pos
         .first()
-        .map(|r| CropSpec::centred(r.x.round(), r.y.round(), size))
+        .map(|r| CropSpec::centred(r.x.round(), r.y.round(), size).zoomed(scale))
 }
 
 pub fn evaluate(
@@ -91,7 +91,7 @@ pub fn evaluate(
     let mut secs = 0.0;
     for (i, e) in entries.iter().enumerate() {
         let s = e.load()?;
-        let Some(spec) = val_crop(&s, size) else {
+        let Some(spec) = val_crop(&s, size, model.config.input_scale) else {
             skipped += 1;
             continue;
         };

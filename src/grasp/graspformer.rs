@@ -16,7 +16,7 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 
 use super::config::GraspFormerConfig;
-use super::nn::{gelu, linear, linear_with_bias, Linear};
+use super::nn::{gelu, linear_scaled, linear_with_bias, LayerNorm, Linear};
 use super::swin::SwinBackbone;
 
 /// The maps the heads predict, each `(b, 1, H, W)`.
@@ -39,6 +39,7 @@ pub struct FusionPyramid {
     lateral: Vec<Linear>,
     fuse: Linear,
     refine: Linear,
+    norm: Option<LayerNorm>,
 }
 
 /// Nearest-neighbour upsampling of `(b, h, w, c)` by an integer factor, as products with
@@ -82,12 +83,16 @@ impl FusionPyramid {
     pub fn new(cfg: &GraspFormerConfig, vb: VarBuilder) -> Result<Self> {
         let d = cfg.decoder_dim;
         let lateral = (0..4)
-            .map(|i| linear(cfg.stage_dim(i), d, true, vb.pp(format!("lateral.{i}"))))
+            .map(|i| linear_scaled(cfg.stage_dim(i), d, vb.pp(format!("lateral.{i}"))))
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             lateral,
-            fuse: linear(4 * d, d, true, vb.pp("fuse"))?,
-            refine: linear(d, d, true, vb.pp("refine"))?,
+            fuse: linear_scaled(4 * d, d, vb.pp("fuse"))?,
+            refine: linear_scaled(d, d, vb.pp("refine"))?,
+            norm: match cfg.decoder_norm {
+                true => Some(LayerNorm::new(d, vb.pp("norm"))?),
+                false => None,
+            },
         })
     }
 
@@ -105,7 +110,11 @@ impl FusionPyramid {
         }
         let x = Tensor::cat(&scaled, 3)?;
         let x = gelu(&self.fuse.forward_t(&x, train)?, train)?;
-        gelu(&self.refine.forward_t(&x, train)?, train)
+        let x = gelu(&self.refine.forward_t(&x, train)?, train)?;
+        match &self.norm {
+            Some(n) => n.forward_t(&x, train),
+            None => Ok(x),
+        }
     }
 }
 
@@ -152,7 +161,7 @@ impl GraspFormer {
             config: config.clone(),
             backbone: SwinBackbone::new(config, vb.pp("backbone"))?,
             pyramid: FusionPyramid::new(config, vb.pp("pyramid"))?,
-            head_hidden: linear(d, hd * 4, true, vb.pp("head.hidden"))?,
+            head_hidden: linear_scaled(d, hd * 4, vb.pp("head.hidden"))?,
             heads: [
                 linear_with_bias(hd * 4, p * p, Some(-3.0), vb.pp("head.quality"))?,
                 linear_with_bias(hd * 4, p * p, Some(0.0), vb.pp("head.cos2"))?,

@@ -97,17 +97,36 @@ pub fn linear(in_dim: usize, out_dim: usize, bias: bool, vb: VarBuilder) -> Resu
     linear_with_bias(in_dim, out_dim, bias.then_some(0.0), vb)
 }
 
-/// A linear layer whose bias starts at `bias` (none if `None`).
+/// A linear layer whose bias starts at `bias` (none if `None`), its weights drawn from
+/// N(0, 0.02) as in Swin.
 pub fn linear_with_bias(
     in_dim: usize,
     out_dim: usize,
     bias: Option<f64>,
     vb: VarBuilder,
 ) -> Result<Linear> {
-    let init = candle_nn::Init::Randn {
-        mean: 0.0,
-        stdev: 0.02,
-    };
+    linear_init(in_dim, out_dim, bias, 0.02, vb)
+}
+
+/// A linear layer that keeps the scale of its input: weights from N(0, 1 / in_dim).
+pub fn linear_scaled(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Linear> {
+    linear_init(
+        in_dim,
+        out_dim,
+        Some(0.0),
+        (in_dim as f64).recip().sqrt(),
+        vb,
+    )
+}
+
+fn linear_init(
+    in_dim: usize,
+    out_dim: usize,
+    bias: Option<f64>,
+    stdev: f64,
+    vb: VarBuilder,
+) -> Result<Linear> {
+    let init = candle_nn::Init::Randn { mean: 0.0, stdev };
     let weight = vb.get_with_hints((out_dim, in_dim), "weight", init)?;
     let bias = match bias {
         Some(b) => Some(vb.get_with_hints(out_dim, "bias", candle_nn::Init::Const(b))?),

@@ -95,10 +95,12 @@ pub fn log_path(weights: &Path) -> PathBuf {
     weights.with_extension("train.json")
 }
 
-/// One augmented training example: the input and the four target maps.
+/// One augmented training example: the input and the four target maps, the zoom within
+/// 15% of `scale`.
 pub fn augmented(
     sample: &Sample,
     size: usize,
+    scale: f64,
     rng: &mut Rng,
     kind: super::InputKind,
 ) -> (Vec<f32>, [Vec<f32>; 4]) {
@@ -107,7 +109,7 @@ pub fn augmented(
         cx: anchor.x + rng.range(-40.0, 40.0),
         cy: anchor.y + rng.range(-40.0, 40.0),
         angle_rad: rng.range(-std::f64::consts::PI, std::f64::consts::PI),
-        scale: rng.range(0.85, 1.15),
+        scale: scale * rng.range(0.85, 1.15),
         size,
     };
     let x = input(sample, &spec, kind);
@@ -275,7 +277,7 @@ pub fn train(
         let mut ts: [Vec<f32>; 4] = Default::default();
         for _ in 0..opts.batch {
             let s = &samples[(rng.f64() * samples.len() as f64) as usize];
-            let (x, t) = augmented(s, n, &mut rng, kind);
+            let (x, t) = augmented(s, n, config.input_scale, &mut rng, kind);
             xs.extend(x);
             for (dst, src) in ts.iter_mut().zip(t) {
                 dst.extend(src);
@@ -375,7 +377,7 @@ mod tests {
     #[test]
     fn learns_the_orientation_of_bars() {
         const STEPS: usize = 200;
-        const SEED: u64 = 5;
+        const SEED: u64 = 11;
         let cfg = GraspFormerConfig {
             name: "toy".into(),
             input: InputKind::Depth,
@@ -387,18 +389,26 @@ mod tests {
             mlp_ratio: 2.0,
             decoder_dim: 16,
             head_dim: 4,
+            input_scale: 1.0,
+            decoder_norm: true,
         };
         let dev = Device::Cpu;
         let varmap = VarMap::new();
         let model = GraspFormer::init(&cfg, &varmap, &dev).unwrap();
         // candle draws initial weights from an unseeded generator: redraw the matrices
-        // (N(0, 0.02), as initialised) from a seeded one so the run is repeatable.
+        // from a seeded one, each as initialised (the pyramid and the heads' hidden layer
+        // N(0, 1 / fan-in), the rest N(0, 0.02)), so the run is repeatable.
         let mut rng = Rng::new(SEED);
         let mut vars: Vec<_> = varmap.data().lock().unwrap().clone().into_iter().collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
-        for (_, var) in vars.iter().filter(|(_, v)| v.rank() >= 2) {
+        for (name, var) in vars.iter().filter(|(_, v)| v.rank() >= 2) {
+            let std = if name.starts_with("pyramid.") || name.starts_with("head.hidden") {
+                (var.dims()[1] as f64).recip().sqrt()
+            } else {
+                0.02
+            };
             let w: Vec<f32> = (0..var.elem_count())
-                .map(|_| (rng.normal() * 0.02) as f32)
+                .map(|_| (rng.normal() * std) as f32)
                 .collect();
             var.set(&Tensor::from_vec(w, var.shape(), &dev).unwrap())
                 .unwrap();
@@ -430,11 +440,13 @@ mod tests {
                 recent.clear();
             }
         }
-        // Seed 5: 0.99 over the first 25 steps, 0.53 over the last 25. Other seeds stay on
-        // the plateau at 1 for longer (seed 11: all 200 steps), as the real data's angle
-        // does for thousands (models/README.md).
+        // Seed 11: 0.89 over steps 26-50, 0.33 by step 100, 0.14 over the last 25. The
+        // plateau's length depends on the weights: seed 5 stays near 1 for 100 steps and is
+        // at 0.70 by step 200. With the pyramid at N(0, 0.02) and no norm, seed 11 stayed at 1
+        // for all 200 steps; the real data's angle stays there far longer
+        // (models/README.md).
         assert!(
-            last < 0.75,
+            last < 0.5,
             "angle loss {last:.3} over the last 25 of {STEPS} steps"
         );
     }
