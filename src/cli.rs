@@ -676,7 +676,6 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 seed,
                 ..Default::default()
             };
-            let t0 = std::time::Instant::now();
             let log = crate::grasp::train::train(
                 &data,
                 &cfg,
@@ -685,8 +684,9 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 resume,
                 &candle_core::Device::Cpu,
                 |row, total| {
-                    let eta = t0.elapsed().as_secs_f64() / row.step.max(1) as f64
-                        * (total - row.step.min(total)) as f64;
+                    // From the last window's throughput (a resumed run starts past step 0).
+                    let eta = (total - row.step.min(total)) as f64 * batch as f64
+                        / row.images_per_s.max(1e-9);
                     let val = row
                         .val_top1
                         .map(|v| format!(" val_top1 {:.3}", v))
