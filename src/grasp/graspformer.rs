@@ -89,10 +89,10 @@ impl FusionPyramid {
             lateral,
             fuse: linear_scaled(4 * d, d, vb.pp("fuse"))?,
             refine: linear_scaled(d, d, vb.pp("refine"))?,
-            norm: match cfg.decoder_norm {
-                true => Some(LayerNorm::new(d, vb.pp("norm"))?),
-                false => None,
-            },
+            norm: cfg
+                .decoder_norm
+                .then(|| LayerNorm::new(d, vb.pp("norm")))
+                .transpose()?,
         })
     }
 

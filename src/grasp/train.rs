@@ -288,17 +288,16 @@ pub fn train(
         let [tq, tc, tsn, tw] = ts.map(|t| Tensor::from_vec(t, (b, 1, n, n), dev));
         let maps = model.forward_t(&x, true)?;
         let l = losses(&maps, &tq?, &tc?, &tsn?, &tw?)?;
-        let (lq, la, lw) = (l.quality, l.angle, l.width);
         let [wq, wa, ww] = opts.loss_weights;
-        let loss = ((&lq * wq)? + (&la * wa)? + (&lw * ww)?)?;
+        let loss = ((&l.quality * wq)? + (&l.angle * wa)? + (&l.width * ww)?)?;
         let warm = ((log.step + 1) as f64 / opts.warmup_steps.max(1) as f64).min(1.0);
         opt.set_learning_rate(opts.lr * warm);
         opt.backward_step(&loss)?;
         log.step += 1;
         window.0 += loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
-        window.1 += lq.to_dtype(DType::F64)?.to_scalar::<f64>()?;
-        window.2 += la.to_dtype(DType::F64)?.to_scalar::<f64>()?;
-        window.3 += lw.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        window.1 += l.quality.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        window.2 += l.angle.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+        window.3 += l.width.to_dtype(DType::F64)?.to_scalar::<f64>()?;
         window.4 += 1;
         let checkpoint =
             log.step.is_multiple_of(opts.checkpoint_every.max(1)) || log.step == opts.steps;
@@ -395,18 +394,20 @@ mod tests {
         let dev = Device::Cpu;
         let varmap = VarMap::new();
         let model = GraspFormer::init(&cfg, &varmap, &dev).unwrap();
-        // candle draws initial weights from an unseeded generator: redraw the matrices
-        // from a seeded one, each as initialised (the pyramid and the heads' hidden layer
-        // N(0, 1 / fan-in), the rest N(0, 0.02)), so the run is repeatable.
+        // candle draws initial weights from an unseeded generator: redraw each matrix from
+        // a seeded one at the spread its initialiser gave it, so the run is repeatable.
         let mut rng = Rng::new(SEED);
         let mut vars: Vec<_> = varmap.data().lock().unwrap().clone().into_iter().collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
-        for (name, var) in vars.iter().filter(|(_, v)| v.rank() >= 2) {
-            let std = if name.starts_with("pyramid.") || name.starts_with("head.hidden") {
-                (var.dims()[1] as f64).recip().sqrt()
-            } else {
-                0.02
-            };
+        for (_, var) in vars.iter().filter(|(_, v)| v.rank() >= 2) {
+            let rms = var
+                .sqr()
+                .unwrap()
+                .mean_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            let std = (rms as f64).sqrt();
             let w: Vec<f32> = (0..var.elem_count())
                 .map(|_| (rng.normal() * std) as f32)
                 .collect();
@@ -435,14 +436,15 @@ mod tests {
             opt.backward_step(&loss).unwrap();
             recent.push(l.angle.to_scalar::<f32>().unwrap());
             if step % 25 == 24 {
-                eprintln!("step {}: angle loss {:.3}", step + 1, mean(&recent));
                 last = mean(&recent);
+                eprintln!("step {}: angle loss {last:.3}", step + 1);
                 recent.clear();
             }
         }
-        // Seed 11: 0.89 over steps 26-50, 0.33 by step 100, 0.14 over the last 25. The
-        // plateau's length depends on the weights: seed 5 stays near 1 for 100 steps and is
-        // at 0.70 by step 200. With the pyramid at N(0, 0.02) and no norm, seed 11 stayed at 1
+        // Seed 11 (two runs, which differ slightly: training is not bit-repeatable): 0.73 over
+        // steps 26-50, 0.17-0.18 by step 100, 0.06-0.09 over the last 25. The plateau's
+        // length depends on the weights: seed 5 stayed near 1 for 100 steps and was at 0.70
+        // by step 200 (one run). With the pyramid at N(0, 0.02) and no norm, seed 11 stayed at 1
         // for all 200 steps; the real data's angle stays there far longer
         // (models/README.md).
         assert!(
