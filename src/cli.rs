@@ -260,6 +260,9 @@ enum Command {
         scale: f64,
         #[arg(long, default_value_t = 1e-4)]
         lr: f64,
+        /// Weights of the quality, angle and width losses, as Q,A,W.
+        #[arg(long, default_value = "1,1,1")]
+        loss_weights: String,
         #[arg(long, default_value_t = 100)]
         checkpoint_every: usize,
         #[arg(long, default_value_t = 0)]
@@ -644,6 +647,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             size,
             scale,
             lr,
+            loss_weights,
             checkpoint_every,
             seed,
             resume,
@@ -667,11 +671,23 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             if !(lr > 0.0 && lr < 1.0) {
                 bail!("--lr {lr}: must be in (0, 1)");
             }
+            let weights: Vec<f64> = loss_weights
+                .split(',')
+                .map(|w| w.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .ok()
+                .filter(|w: &Vec<f64>| {
+                    w.len() == 3 && w.iter().all(|x| x.is_finite() && *x >= 0.0)
+                })
+                .with_context(|| {
+                    format!("--loss-weights {loss_weights}: expected three weights Q,A,W, each at least 0")
+                })?;
             let opts = crate::grasp::train::TrainOptions {
                 steps,
                 batch,
                 size,
                 lr,
+                loss_weights: [weights[0], weights[1], weights[2]],
                 checkpoint_every,
                 seed,
                 ..Default::default()

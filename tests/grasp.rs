@@ -238,6 +238,14 @@ fn cli_rejects_bad_flags() {
         &["train", "--data", o, "--input", "thermal"],
         &["--input thermal"],
     );
+    fails_with(
+        &["train", "--data", o, "--loss-weights", "1,x,1"],
+        &["--loss-weights 1,x,1", "Q,A,W"],
+    );
+    fails_with(
+        &["train", "--data", o, "--loss-weights", "1,-1,1"],
+        &["--loss-weights 1,-1,1"],
+    );
     fails_with(&["train", "--data", o], &["not a directory"]);
     fails_with(
         &["grasp-eval", "--data", o, "--model", "nope.safetensors"],

@@ -150,13 +150,22 @@ pub fn input(sample: &Sample, spec: &CropSpec, kind: InputKind) -> Vec<f32> {
 }
 
 /// The four target maps (quality, cos 2θ, sin 2θ, width) of rectangles in crop pixels.
+///
+/// Where rectangles overlap, the narrowest opening gives the pixel its angle and width.
+/// Drawn in the labels' order instead (the last one winning), the winner depends on the
+/// order the labeller tried its yaws in, which the image does not show: across the two
+/// sides of a small box, say, the perpendicular grasps cancel in (cos 2θ, sin 2θ). On the
+/// twin's data the covering rectangles' mean (cos 2θ, sin 2θ) has a mean squared length
+/// of 0.74 over the grasp pixels, and 0.87 among those within 3 % of the narrowest.
 pub fn targets(rects: &[GraspRect], size: usize) -> [Vec<f32>; 4] {
     let n = size;
     let mut q = vec![0f32; n * n];
     let mut c2 = vec![0f32; n * n];
     let mut s2 = vec![0f32; n * n];
     let mut wd = vec![0f32; n * n];
-    for r in rects {
+    let mut order: Vec<&GraspRect> = rects.iter().collect();
+    order.sort_by(|a, b| b.width_px.total_cmp(&a.width_px));
+    for r in order {
         let (s, c) = r.angle_rad.sin_cos();
         let (hu, hv) = (r.width_px / 6.0, r.jaw_px / 2.0);
         let reach = hu.hypot(hv).ceil() as isize + 1;
@@ -219,6 +228,23 @@ mod tests {
         assert_eq!(q[at(50, 47)], 0.0);
         assert_eq!((c[at(50, 40)], s[at(50, 40)]), (1.0, 0.0));
         assert!((w[at(50, 40)] - 60.0 / WIDTH_SCALE_PX).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_narrowest_overlapping_grasp_gives_the_angle() {
+        let across = GraspRect::new(50.0, 50.0, 0.0, 60.0, 30.0);
+        let along = GraspRect::new(50.0, 50.0, std::f64::consts::FRAC_PI_2, 90.0, 30.0);
+        for rects in [[across, along], [along, across]] {
+            let [q, c, s, w] = targets(&rects, 100);
+            let i = 50 * 100 + 50;
+            assert_eq!(q[i], 1.0);
+            assert!((c[i] - 1.0).abs() < 1e-6 && s[i].abs() < 1e-6);
+            assert!((w[i] - 60.0 / WIDTH_SCALE_PX).abs() < 1e-6);
+            // Where only the wider one reaches, it labels the pixel.
+            let j = 50 * 100 + 62;
+            assert_eq!(q[j], 1.0);
+            assert!((c[j] + 1.0).abs() < 1e-6);
+        }
     }
 
     #[test]
