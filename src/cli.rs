@@ -671,23 +671,26 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             if !(lr > 0.0 && lr < 1.0) {
                 bail!("--lr {lr}: must be in (0, 1)");
             }
-            let weights: Vec<f64> = loss_weights
+            let weights: [f64; 3] = loss_weights
                 .split(',')
                 .map(|w| w.trim().parse::<f64>())
-                .collect::<Result<_, _>>()
+                .collect::<Result<Vec<_>, _>>()
                 .ok()
-                .filter(|w: &Vec<f64>| {
-                    w.len() == 3 && w.iter().all(|x| x.is_finite() && *x >= 0.0)
+                .and_then(|w| w.try_into().ok())
+                .filter(|w: &[f64; 3]| {
+                    w.iter().all(|x| x.is_finite() && *x >= 0.0) && w.iter().sum::<f64>() > 0.0
                 })
                 .with_context(|| {
-                    format!("--loss-weights {loss_weights}: expected three weights Q,A,W, each at least 0")
+                    format!(
+                        "--loss-weights {loss_weights}: expected three weights Q,A,W, each at least 0 and not all 0"
+                    )
                 })?;
             let opts = crate::grasp::train::TrainOptions {
                 steps,
                 batch,
                 size,
                 lr,
-                loss_weights: [weights[0], weights[1], weights[2]],
+                loss_weights: weights,
                 checkpoint_every,
                 seed,
                 ..Default::default()

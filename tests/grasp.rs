@@ -242,10 +242,12 @@ fn cli_rejects_bad_flags() {
         &["train", "--data", o, "--loss-weights", "1,x,1"],
         &["--loss-weights 1,x,1", "Q,A,W"],
     );
-    fails_with(
-        &["train", "--data", o, "--loss-weights", "1,-1,1"],
-        &["--loss-weights 1,-1,1"],
-    );
+    for bad in ["1,-1,1", "0,0,0", "1,1"] {
+        fails_with(
+            &["train", "--data", o, "--loss-weights", bad],
+            &[&format!("--loss-weights {bad}")],
+        );
+    }
     fails_with(&["train", "--data", o], &["not a directory"]);
     fails_with(
         &["grasp-eval", "--data", o, "--model", "nope.safetensors"],
