@@ -238,14 +238,10 @@ fn cli_rejects_bad_flags() {
         &["train", "--data", o, "--input", "thermal"],
         &["--input thermal"],
     );
-    fails_with(
-        &["train", "--data", o, "--loss-weights", "1,x,1"],
-        &["--loss-weights 1,x,1", "Q,A,W"],
-    );
-    for bad in ["1,-1,1", "0,0,0", "1,1"] {
+    for bad in ["1,x,1", "1,-1,1", "0,0,0", "1,1"] {
         fails_with(
             &["train", "--data", o, "--loss-weights", bad],
-            &[&format!("--loss-weights {bad}")],
+            &[&format!("--loss-weights {bad}"), "Q,A,W"],
         );
     }
     fails_with(&["train", "--data", o], &["not a directory"]);
