@@ -78,9 +78,10 @@ impl PupilObs {
     }
 }
 
-/// Fast radial symmetry transform for dark blobs; returns the strongest
-/// centre (coarse image pixels), its response and the best radius.
-fn frst_dark(img: &Gray, radii: &[usize], alpha: f64) -> Option<(usize, usize, f64)> {
+/// Fast radial symmetry transform for dark blobs; returns up to `count` of its
+/// strongest, separated peaks (coarse image pixels) with their responses, strongest
+/// first.
+fn frst_dark(img: &Gray, radii: &[usize], alpha: f64, count: usize) -> Vec<(usize, usize, f64)> {
     let (w, h) = (img.width, img.height);
     let (gx, gy) = img.gradients();
     let mags: Vec<f32> = gx
@@ -128,31 +129,63 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64) -> Option<(usize, usize, f
         }
         let kn = if n == 1 { 9.9 } else { 8.0 };
         let sigma = 0.25 * n as f64;
-        let power = |on: f32| -> f32 {
-            if alpha == 2.0 {
-                on * on
-            } else if alpha == 1.0 {
-                on
-            } else {
-                on.powf(alpha as f32)
+        let inv = 1.0 / kn;
+        let sq = alpha == 2.0;
+        // Separate loops: with the power's branch inside, the compiler evaluates
+        // `powf` for every pixel to vectorise the select.
+        let cells = f.data.iter_mut().zip(&o).zip(&m);
+        if sq {
+            for ((d, &oi), &mi) in cells {
+                let on = oi.min(kn) * inv;
+                *d = mi * inv * on * on;
             }
-        };
-        for ((d, &oi), &mi) in f.data.iter_mut().zip(&o).zip(&m) {
-            *d = if oi == 0.0 {
-                0.0
-            } else {
-                (mi / kn) * power(oi.min(kn) / kn)
-            };
+        } else {
+            for ((d, &oi), &mi) in cells {
+                *d = mi * inv * (oi.min(kn) * inv).powf(alpha as f32);
+            }
         }
         let fb = f.blur(sigma.max(0.5));
         for (t, v) in total.iter_mut().zip(&fb.data) {
             *t += *v as f64;
         }
     }
-    let (best, &v) = total.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
-    let (bx, by) = (best % w, best / w);
-    // The radius whose ring around the centre is darkest inside.
-    Some((bx, by, v / radii.len() as f64))
+    // The strongest peaks, each the largest response within `sep` pixels, strongest
+    // first.
+    let sep = radii.first().copied().unwrap_or(2).max(3) as isize;
+    let mut order: Vec<usize> = Vec::new();
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w - 1 {
+            let i = y * w + x;
+            let v = total[i];
+            if v > 0.0
+                && v >= total[i - 1]
+                && v >= total[i + 1]
+                && v >= total[i - w - 1]
+                && v >= total[i - w]
+                && v >= total[i - w + 1]
+                && v >= total[i + w - 1]
+                && v >= total[i + w]
+                && v >= total[i + w + 1]
+            {
+                order.push(i);
+            }
+        }
+    }
+    order.sort_unstable_by(|&a, &b| total[b].total_cmp(&total[a]));
+    let mut peaks: Vec<(usize, usize, f64)> = Vec::new();
+    for i in order {
+        let (x, y) = (i % w, i / w);
+        let near = peaks.iter().any(|&(px, py, _)| {
+            (px as isize - x as isize).abs() <= sep && (py as isize - y as isize).abs() <= sep
+        });
+        if !near {
+            peaks.push((x, y, total[i] / radii.len() as f64));
+            if peaks.len() == count {
+                break;
+            }
+        }
+    }
+    peaks
 }
 
 /// `v.round()` (half away from zero) as an integer, without the library call that
@@ -324,23 +357,52 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         r.dedup();
         r
     };
-    let Some((cx, cy, strength)) = frst_dark(&small, &radii, cfg.frst_alpha) else {
-        return PupilObs::none(glint_list, "no dark blob");
-    };
     let contrast = (hi - lo) as f64;
-    if strength / contrast < cfg.min_symmetry {
-        return PupilObs::none(
-            glint_list,
-            format!(
-                "no round dark blob (symmetry {:.4}): a blink or no pupil in view",
-                strength / contrast
-            ),
-        );
+    let peaks = frst_dark(&small, &radii, cfg.frst_alpha, 3);
+    let mut why = String::from("no dark blob");
+    for (k, &(cx, cy, strength)) in peaks.iter().enumerate() {
+        if strength / contrast < cfg.min_symmetry {
+            if k == 0 {
+                why = format!(
+                    "no round dark blob (symmetry {:.4}): a blink or no pupil in view",
+                    strength / contrast
+                );
+            }
+            break;
+        }
+        let coarse = [
+            (cx as f64 + 0.5) * f as f64 - 0.5,
+            (cy as f64 + 0.5) * f as f64 - 0.5,
+        ];
+        match refine(img, &filled, &small, &glint_list, coarse, cfg) {
+            Ok((e, confidence, centre)) => {
+                return PupilObs {
+                    ellipse: Some(e),
+                    confidence,
+                    glints: glint_list,
+                    coarse: Some(centre),
+                    rejected: None,
+                }
+            }
+            // The strongest blob's reason is reported when none is the pupil.
+            Err(e) if k == 0 => why = e,
+            Err(_) => {}
+        }
     }
-    let coarse = [
-        (cx as f64 + 0.5) * f as f64 - 0.5,
-        (cy as f64 + 0.5) * f as f64 - 0.5,
-    ];
+    PupilObs::none(glint_list, why)
+}
+
+/// The pupil around the coarse centre `coarse` (full-image pixels): its ellipse,
+/// confidence and the dark region's centre, or why there is none.
+fn refine(
+    img: &Gray,
+    filled: &Gray,
+    small: &Gray,
+    glint_list: &[GlintObs],
+    coarse: [f64; 2],
+    cfg: &PupilConfig,
+) -> Result<(Ellipse, f64, [f64; 2]), String> {
+    let f = cfg.coarse_scale.max(1);
     // Refine: the connected dark region around the coarse centre (glints
     // filled in), its centroid and equivalent radius. The blurred image is needed
     // only as far as the region can grow (the rest of a 400x400 frame is skin).
@@ -362,17 +424,16 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     // the largest pupil radius out).
     let to_small = |v: f64| (v + 0.5) / f as f64 - 0.5;
     let d1 = img_percentile_ring(
-        &small,
+        small,
         [to_small(coarse[0]), to_small(coarse[1])],
         0.0,
         region * 1.5 / f as f64,
         0.6,
     );
     if d1 - d0 <= 0.04 || d1.is_nan() || d0.is_nan() {
-        return PupilObs::none(
-            glint_list,
-            format!("blob at {coarse:?} is not darker than its surround ({d0:.3} vs {d1:.3})"),
-        );
+        return Err(format!(
+            "blob at {coarse:?} is not darker than its surround ({d0:.3} vs {d1:.3})"
+        ));
     }
     // The pupil's own spread (noise and texture) bounds how far above its median the
     // region may grow: a dark iris, or the lid's shadow beyond it, often lies below a
@@ -382,22 +443,18 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     let Some((centre, r0, prior)) =
         dark_region(&sm, coarse, cfg.min_radius_px, region, dark_thr as f32)
     else {
-        return PupilObs::none(glint_list, format!("no dark region at {coarse:?}"));
+        return Err(format!("no dark region at {coarse:?}"));
     };
     if prior.b < cfg.min_radius_px * 0.8 || prior.a > 4.5 * prior.b {
-        return PupilObs::none(
-            glint_list,
-            format!(
-                "dark region at {centre:?} is not pupil-shaped ({:.1} x {:.1} px)",
-                prior.a, prior.b
-            ),
-        );
+        return Err(format!(
+            "dark region at {centre:?} is not pupil-shaped ({:.1} x {:.1} px)",
+            prior.a, prior.b
+        ));
     }
     if r0 < cfg.min_radius_px * 0.5 {
-        return PupilObs::none(
-            glint_list,
-            format!("dark region at {centre:?} too small (radius {r0:.1} px)"),
-        );
+        return Err(format!(
+            "dark region at {centre:?} too small (radius {r0:.1} px)"
+        ));
     }
     let dark_thr = d0 + (0.3 * (d1 - d0)).min((6.0 * sigma).max(0.06));
     // Edges with sub-pixel positions in a window around the coarse centre, as far as
@@ -420,7 +477,7 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         hi(centre[1], coarse[1], by1, img.height),
     );
     if x1 <= x0 + 4 || y1 <= y0 + 4 {
-        return PupilObs::none(glint_list, "blob at the image border");
+        return Err("blob at the image border".into());
     }
     let grad = sm.gradients_box(x0 - 2, y0 - 2, x1 + 3, y1 + 3);
     let mut pts: Vec<[f64; 2]> = Vec::new();
@@ -486,16 +543,22 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             pts.push([px, py]);
         }
     }
+    innermost_edges(&mut pts, centre, 128, 2.0);
     if pts.len() < 8 {
-        return PupilObs::none(
-            glint_list,
-            format!("only {} pupil edge points around {coarse:?}", pts.len()),
-        );
+        return Err(format!(
+            "only {} pupil edge points around {coarse:?}",
+            pts.len()
+        ));
     }
     // RANSAC over 5-point fits, then a refit on the inliers.
     let mut rng = Rng::new(pts.len() as u64);
     let mut best: Option<(Conic, usize)> = None;
-    for _ in 0..cfg.ransac_iterations {
+    // Draws stop once an all-inlier sample has come up with probability 0.999 at the
+    // best model's inlier share (the standard adaptive stop), after at least 80.
+    let mut needed = cfg.ransac_iterations;
+    let mut k = 0;
+    while k < needed.min(cfg.ransac_iterations) {
+        k += 1;
         let sample: Vec<[f64; 2]> = (0..5)
             .map(|_| pts[(rng.next_u64() % pts.len() as u64) as usize])
             .collect();
@@ -523,6 +586,12 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         }
         if count > beat || best.is_none() {
             best = Some((c, count));
+            let all_inliers = (count as f64 / pts.len() as f64).powi(5);
+            needed = if all_inliers >= 1.0 - 1e-12 {
+                80
+            } else {
+                ((1e-3f64.ln() / (1.0 - all_inliers).ln()).ceil() as usize).max(80)
+            };
         }
     }
     let mut inliers: Vec<[f64; 2]> = match &best {
@@ -545,20 +614,17 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             .collect();
     }
     let Some(e) = ellipse else {
-        return PupilObs::none(glint_list, "no ellipse fits the edges");
+        return Err("no ellipse fits the edges".into());
     };
     // A pupil more than about half hidden by a lid: its visible edge is an arc closed by
     // the lid's nearly straight margin, and an ellipse through both is not the pupil.
     // Reported as none rather than as a wrong ellipse.
     let straight = straight_share(&inliers, 1.0, &mut rng);
     if straight > 0.38 {
-        return PupilObs::none(
-            glint_list,
-            format!(
-                "pupil cut by a lid ({:.0} % of its edge on one line)",
-                straight * 100.0
-            ),
-        );
+        return Err(format!(
+            "pupil cut by a lid ({:.0} % of its edge on one line)",
+            straight * 100.0
+        ));
     }
     // Confidence: how much of the outline has edge support, as the share of arcs of
     // about 3 px whose stretch of the ellipse holds an inlier (a count of inliers
@@ -573,18 +639,31 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         0.0
     };
     if confidence < cfg.min_confidence {
-        return PupilObs::none(
-            glint_list,
-            format!("confidence {confidence:.2} below {}", cfg.min_confidence),
-        );
+        return Err(format!(
+            "confidence {confidence:.2} below {}",
+            cfg.min_confidence
+        ));
     }
-    PupilObs {
-        ellipse: Some(e),
-        confidence,
-        glints: glint_list,
-        coarse: Some(centre),
-        rejected: None,
+    Ok((e, confidence, centre))
+}
+
+/// Keeps, in each of `bins` equal sectors around `centre`, the edge points within `keep`
+/// px of the sector's innermost one. Seen from the pupil's centre its edge is the first
+/// dark-to-bright step (as in Starburst, Li et al. 2005); the lid margin or the iris's
+/// outer rim beyond it, where the iris next to the pupil is dim, pulled fits outwards.
+fn innermost_edges(pts: &mut Vec<[f64; 2]>, centre: [f64; 2], bins: usize, keep: f64) {
+    let tau = std::f64::consts::TAU;
+    let sector = |p: &[f64; 2]| {
+        let t = (p[1] - centre[1]).atan2(p[0] - centre[0]).rem_euclid(tau);
+        ((t / tau * bins as f64) as usize).min(bins - 1)
+    };
+    let radius = |p: &[f64; 2]| (p[0] - centre[0]).hypot(p[1] - centre[1]);
+    let mut inner = vec![f64::INFINITY; bins];
+    for p in pts.iter() {
+        let s = sector(p);
+        inner[s] = inner[s].min(radius(p));
     }
+    pts.retain(|p| radius(p) <= inner[sector(p)] + keep);
 }
 
 /// The largest share of `pts` within `tol` px of one line (RANSAC over point pairs).
@@ -874,6 +953,47 @@ mod tests {
         );
         cut.extend((0..50).map(|k| [75.0 + k as f64, 80.0]));
         assert!(straight_share(&cut, 1.0, &mut rng) > 0.38);
+    }
+
+    #[test]
+    fn only_the_innermost_edge_of_each_sector_is_kept() {
+        // The pupil's edge at radius 20 all round, and a second edge at 27 (a lid margin
+        // or the iris's outer rim) over a quarter of it.
+        let mut pts = arc(50.0, 40.0, 20.0, 0.0, std::f64::consts::TAU, 400);
+        pts.extend(arc(50.0, 40.0, 27.0, 0.0, std::f64::consts::FRAC_PI_2, 100));
+        innermost_edges(&mut pts, [50.0, 40.0], 128, 2.0);
+        assert_eq!(pts.len(), 400);
+        assert!(pts
+            .iter()
+            .all(|p| ((p[0] - 50.0).hypot(p[1] - 40.0) - 20.0).abs() < 1e-9));
+    }
+
+    #[test]
+    fn a_stronger_dark_blob_that_is_not_a_pupil_does_not_hide_the_pupil() {
+        // A faint pupil and, stronger to the transform, a dark half disc in a bright
+        // frame, which the refinement rejects as cut by a lid.
+        let mut img = disc_image(130.0, 90.0, 14.0);
+        // A pupil of less contrast (0.35 against 0.6).
+        for v in img.data.iter_mut() {
+            *v = 0.6 - (0.6 - *v) * 0.45;
+        }
+        for y in 4..44 {
+            for x in 10..90 {
+                let inside = (x as f64 - 50.0).hypot(y as f64 - 40.0) < 24.0 && y < 40;
+                img.data[y * img.width + x] = if inside { 0.0 } else { 1.0 };
+            }
+        }
+        let cfg = PupilConfig::default();
+        let small = img.downscale(cfg.coarse_scale).blur(1.0);
+        let peaks = frst_dark(&small, &[2, 6, 9, 13, 16, 20], cfg.frst_alpha, 3);
+        let o = detect(&img, &cfg);
+        let e = o
+            .ellipse
+            .unwrap_or_else(|| panic!("{:?} {peaks:?}", o.rejected));
+        assert!((e.cx - 130.0).hypot(e.cy - 90.0) < 0.2, "{e:?}");
+        // The slit was the first candidate, so this exercised the fallback.
+        let (x, y, _) = peaks[0];
+        assert!(y * 4 < 40, "strongest peak at {x},{y}: {peaks:?}");
     }
 
     #[test]
