@@ -320,6 +320,22 @@ fn stands_out(img: &Gray, x: f64, y: f64, area: usize) -> bool {
     peak - img_percentile_ring(img, [x, y], r0, r1, 0.5) >= 0.2
 }
 
+/// The radial symmetry transform's six radii, in pixels of the image downscaled by
+/// `cfg.coarse_scale`, spanning the configured pupil radii.
+fn coarse_radii(cfg: &PupilConfig) -> Vec<usize> {
+    let f = cfg.coarse_scale.max(1) as f64;
+    let (a, b) = (
+        (cfg.min_radius_px / f).max(2.0),
+        (cfg.max_radius_px / f).max(3.0),
+    );
+    let steps = 6;
+    let mut r: Vec<usize> = (0..steps)
+        .map(|k| (a + (b - a) * k as f64 / (steps - 1) as f64).round() as usize)
+        .collect();
+    r.dedup();
+    r
+}
+
 /// Detects the pupil and glints in `img`.
 pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     let (glint_list, lo, hi) = glints(img);
@@ -345,18 +361,7 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     }
     let f = cfg.coarse_scale.max(1);
     let small = filled.downscale(f).blur(1.0);
-    let radii: Vec<usize> = {
-        let (a, b) = (
-            (cfg.min_radius_px / f as f64).max(2.0),
-            (cfg.max_radius_px / f as f64).max(3.0),
-        );
-        let steps = 6;
-        let mut r: Vec<usize> = (0..steps)
-            .map(|k| (a + (b - a) * k as f64 / (steps - 1) as f64).round() as usize)
-            .collect();
-        r.dedup();
-        r
-    };
+    let radii = coarse_radii(cfg);
     let contrast = (hi - lo) as f64;
     let peaks = frst_dark(&small, &radii, cfg.frst_alpha, 3);
     let mut why = String::from("no dark blob");
@@ -586,12 +591,10 @@ fn refine(
         }
         if count > beat || best.is_none() {
             best = Some((c, count));
+            // An all-inlier share of 1 gives ln 0 = -inf and 0 draws, of 0 gives -inf
+            // and a saturating 0: both leave the minimum.
             let all_inliers = (count as f64 / pts.len() as f64).powi(5);
-            needed = if all_inliers >= 1.0 - 1e-12 {
-                80
-            } else {
-                ((1e-3f64.ln() / (1.0 - all_inliers).ln()).ceil() as usize).max(80)
-            };
+            needed = ((1e-3f64.ln() / (1.0 - all_inliers).ln()).ceil() as usize).max(80);
         }
     }
     let mut inliers: Vec<[f64; 2]> = match &best {
@@ -985,7 +988,7 @@ mod tests {
         }
         let cfg = PupilConfig::default();
         let small = img.downscale(cfg.coarse_scale).blur(1.0);
-        let peaks = frst_dark(&small, &[2, 6, 9, 13, 16, 20], cfg.frst_alpha, 3);
+        let peaks = frst_dark(&small, &coarse_radii(&cfg), cfg.frst_alpha, 3);
         let o = detect(&img, &cfg);
         let e = o
             .ellipse
