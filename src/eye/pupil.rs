@@ -130,11 +130,10 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64, count: usize) -> Vec<(usiz
         let kn = if n == 1 { 9.9 } else { 8.0 };
         let sigma = 0.25 * n as f64;
         let inv = 1.0 / kn;
-        let sq = alpha == 2.0;
         // Separate loops: with the power's branch inside, the compiler evaluates
         // `powf` for every pixel to vectorise the select.
         let cells = f.data.iter_mut().zip(&o).zip(&m);
-        if sq {
+        if alpha == 2.0 {
             for ((d, &oi), &mi) in cells {
                 let on = oi.min(kn) * inv;
                 *d = mi * inv * on * on;
