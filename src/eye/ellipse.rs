@@ -33,6 +33,17 @@ impl Conic {
         self.value(x, y).abs() / (gx * gx + gy * gy).sqrt().max(1e-12)
     }
 
+    /// Whether the point's [`Conic::sampson`] distance is below `tol`, without its
+    /// square root and division (RANSAC asks this of every point for every model).
+    #[inline]
+    pub fn within(&self, x: f64, y: f64, tol: f64) -> bool {
+        let [a, b, c, d, e, _] = self.0;
+        let gx = 2.0 * a * x + b * y + d;
+        let gy = b * x + 2.0 * c * y + e;
+        let v = self.value(x, y);
+        v * v < tol * tol * (gx * gx + gy * gy).max(1e-24)
+    }
+
     pub fn to_ellipse(&self) -> Option<Ellipse> {
         let [a, b, c, d, e, f] = self.0;
         let det = 4.0 * a * c - b * b;
@@ -196,6 +207,14 @@ mod tests {
         assert!(d < 1e-6 || (std::f64::consts::PI - d) < 1e-6, "{e:?}");
         let c = fit(&pts).expect("fits");
         assert!(pts.iter().all(|p| c.sampson(p[0], p[1]) < 1e-6));
+        assert!(pts.iter().all(|p| c.within(p[0], p[1], 1e-6)));
+        // A point 0.5 off the curve along its normal is within 0.6 and not within 0.4.
+        let e = c.to_ellipse().expect("an ellipse");
+        let off = [
+            e.cx + (e.a + 0.5) * e.angle_rad.cos(),
+            e.cy + (e.a + 0.5) * e.angle_rad.sin(),
+        ];
+        assert!(c.within(off[0], off[1], 0.6) && !c.within(off[0], off[1], 0.4));
     }
 
     #[test]

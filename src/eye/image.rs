@@ -61,7 +61,9 @@ impl Gray {
     pub fn sample(&self, x: f64, y: f64) -> f32 {
         let x = x.clamp(0.0, (self.width - 1) as f64);
         let y = y.clamp(0.0, (self.height - 1) as f64);
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        // Non-negative: truncation is the floor (`f64::floor` is a library call on the
+        // baseline x86-64 target).
+        let (x0, y0) = (x as usize, y as usize);
         let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
         let a = self.at(x0, y0) * (1.0 - fx) + self.at(x1, y0) * fx;
@@ -71,25 +73,72 @@ impl Gray {
 
     /// Box-averaged downscale by an integer factor.
     pub fn downscale(&self, f: usize) -> Gray {
-        let (w, h) = (self.width / f, self.height / f);
-        let mut data = vec![0.0; w * h];
+        self.downscale_with_moments(f).0
+    }
+
+    /// [`Gray::downscale`] and the whole image's [`Moments`], in one pass over it (the
+    /// tracker needs both, and a 400x400 frame is read from memory once).
+    pub fn downscale_with_moments(&self, f: usize) -> (Gray, Moments) {
+        let f = f.max(1);
+        let (w, h) = (self.width, self.height);
+        let (sw, sh) = (w / f, h / f);
+        let mut data = vec![0.0; sw * sh];
         let norm = 1.0 / (f * f) as f32;
-        for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for dy in 0..f {
-                    for dx in 0..f {
-                        s += self.at(x * f + dx, y * f + dy);
-                    }
+        let mut acc = vec![0.0f32; w];
+        let mut lanes = Lanes::default();
+        let (mut s1, mut s2) = (0.0f64, 0.0f64);
+        for (y, row) in self.data.chunks_exact(w).enumerate() {
+            let (a, b) = lanes.add_row(row);
+            s1 += a;
+            s2 += b;
+            if y >= sh * f {
+                continue;
+            }
+            if y % f == 0 {
+                acc.copy_from_slice(row);
+            } else {
+                for (a, &v) in acc.iter_mut().zip(row) {
+                    *a += v;
                 }
-                data[y * w + x] = s * norm;
+            }
+            if y % f == f - 1 {
+                let out = &mut data[(y / f) * sw..(y / f + 1) * sw];
+                for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
+                    *d = c.iter().sum::<f32>() * norm;
+                }
             }
         }
-        Gray {
-            width: w,
-            height: h,
+        let n = self.data.len().max(1) as f64;
+        let mean = s1 / n;
+        let moments = if s1.is_nan() || s2.is_nan() {
+            Moments {
+                mean: f64::NAN,
+                std: f64::NAN,
+                lo: f32::NAN,
+                hi: f32::NAN,
+            }
+        } else {
+            Moments {
+                mean,
+                std: (s2 / n - mean * mean).max(0.0).sqrt(),
+                lo: lanes.lo.iter().copied().fold(f32::INFINITY, f32::min),
+                hi: lanes.hi.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+            }
+        };
+        let small = Gray {
+            width: sw,
+            height: sh,
             data,
-        }
+        };
+        (small, moments)
+    }
+
+    /// The mean of the `f` x `f` block that is pixel `(x, y)` of [`Gray::downscale`].
+    pub fn block_mean(&self, f: usize, x: usize, y: usize) -> f32 {
+        let f = f.max(1);
+        let rows = self.data[y * f * self.width..].chunks(self.width).take(f);
+        let s: f32 = rows.map(|r| r[x * f..x * f + f].iter().sum::<f32>()).sum();
+        s / (f * f) as f32
     }
 
     /// Separable Gaussian blur.
@@ -101,6 +150,27 @@ impl Gray {
     /// same there as [`Gray::blur`] of the whole image, and zero outside it: the tracker
     /// needs it only around the pupil.
     pub fn blur_box(&self, sigma: f64, x0: usize, y0: usize, x1: usize, y1: usize) -> Gray {
+        let mut out = Gray {
+            width: self.width,
+            height: self.height,
+            data: vec![0.0; self.data.len()],
+        };
+        self.blur_box_into(sigma, [x0, y0, x1, y1], &mut out);
+        out
+    }
+
+    /// [`Gray::blur_box`] of the box `[x0, y0, x1, y1]` written into `out` (an image of
+    /// this one's size), whose other pixels are left as they are: the tracker widens
+    /// the blurred box when the pupil needs it.
+    pub fn blur_box_into(&self, sigma: f64, [x0, y0, x1, y1]: [usize; 4], out: &mut Gray) {
+        assert!(
+            out.width == self.width && out.height == self.height,
+            "blur_box_into: a {}x{} output for a {}x{} image",
+            out.width,
+            out.height,
+            self.width,
+            self.height
+        );
         let r = (3.0 * sigma).ceil().max(0.0) as usize;
         let k: Vec<f32> = (0..=2 * r)
             .map(|i| {
@@ -112,13 +182,8 @@ impl Gray {
         let k: Vec<f32> = k.iter().map(|v| v / ks).collect();
         let (w, h) = (self.width, self.height);
         let (x1, y1) = (x1.min(w), y1.min(h));
-        let mut out = vec![0.0f32; self.data.len()];
         if x0 >= x1 || y0 >= y1 {
-            return Gray {
-                width: w,
-                height: h,
-                data: out,
-            };
+            return;
         }
         let bw = x1 - x0;
         // Rows (those the columns will read too), each padded with its edge values, the
@@ -143,18 +208,14 @@ impl Gray {
         }
         // Columns: each output row accumulates whole rows (edge rows repeated).
         for y in y0..y1 {
-            let o = &mut out[y * w + x0..y * w + x1];
+            let o = &mut out.data[y * w + x0..y * w + x1];
+            o.fill(0.0);
             for (j, &kv) in k.iter().enumerate() {
                 let yy = (y + j).saturating_sub(r).min(h - 1);
                 for (a, b) in o.iter_mut().zip(&tmp[(yy - ty0) * bw..(yy - ty0 + 1) * bw]) {
                     *a += kv * b;
                 }
             }
-        }
-        Gray {
-            width: w,
-            height: h,
-            data: out,
         }
     }
 
@@ -180,6 +241,11 @@ impl Gray {
                         * 0.125;
             }
         }
+        let mag = gx
+            .iter()
+            .zip(&gy)
+            .map(|(a, b)| (a * a + b * b).sqrt())
+            .collect();
         Gradients {
             x0,
             y0,
@@ -187,21 +253,61 @@ impl Gray {
             height: bh,
             gx,
             gy,
+            mag,
         }
     }
+}
 
-    /// Sobel gradients (gx, gy) of the whole image, zero on the border.
-    pub fn gradients(&self) -> (Vec<f32>, Vec<f32>) {
-        let (w, h) = (self.width, self.height);
-        let g = self.gradients_box(0, 0, w, h);
-        let mut gx = vec![0.0; w * h];
-        let mut gy = vec![0.0; w * h];
-        for (row, y) in (g.y0..g.y0 + g.height).enumerate() {
-            let (from, to) = (row * g.width, y * w + g.x0);
-            gx[to..to + g.width].copy_from_slice(&g.gx[from..from + g.width]);
-            gy[to..to + g.width].copy_from_slice(&g.gy[from..from + g.width]);
+/// The mean, standard deviation and range of an image's values (all NaN when any value
+/// is).
+#[derive(Clone, Copy, Debug)]
+pub struct Moments {
+    pub mean: f64,
+    pub std: f64,
+    pub lo: f32,
+    pub hi: f32,
+}
+
+/// Running sums, minima and maxima in eight `f32` lanes, which vectorise.
+struct Lanes {
+    lo: [f32; 8],
+    hi: [f32; 8],
+}
+
+impl Default for Lanes {
+    fn default() -> Self {
+        Lanes {
+            lo: [f32::INFINITY; 8],
+            hi: [f32::NEG_INFINITY; 8],
         }
-        (gx, gy)
+    }
+}
+
+impl Lanes {
+    /// Takes in a row's minimum and maximum and returns its sum and sum of squares (in
+    /// `f64`, so that a whole image's sums keep their precision). Not inlined: inside a
+    /// larger loop the compiler stopped vectorising it.
+    #[inline(never)]
+    fn add_row(&mut self, row: &[f32]) -> (f64, f64) {
+        let (mut a, mut b) = ([0.0f32; 8], [0.0f32; 8]);
+        let (lo, hi) = (&mut self.lo, &mut self.hi);
+        let mut chunks = row.chunks_exact(8);
+        for c in &mut chunks {
+            for k in 0..8 {
+                a[k] += c[k];
+                b[k] += c[k] * c[k];
+                lo[k] = if c[k] < lo[k] { c[k] } else { lo[k] };
+                hi[k] = if c[k] > hi[k] { c[k] } else { hi[k] };
+            }
+        }
+        for &v in chunks.remainder() {
+            a[0] += v;
+            b[0] += v * v;
+            lo[0] = lo[0].min(v);
+            hi[0] = hi[0].max(v);
+        }
+        let sum = |v: [f32; 8]| v.iter().map(|&x| x as f64).sum::<f64>();
+        (sum(a), sum(b))
     }
 }
 
@@ -214,9 +320,15 @@ pub struct Gradients {
     pub height: usize,
     gx: Vec<f32>,
     gy: Vec<f32>,
+    mag: Vec<f32>,
 }
 
 impl Gradients {
+    /// The box's x and y gradients and their magnitudes, row-major.
+    pub fn parts(&self) -> (&[f32], &[f32], &[f32]) {
+        (&self.gx, &self.gy, &self.mag)
+    }
+
     /// The gradient at pixel `(x, y)`; zero outside the box.
     #[inline]
     pub fn at(&self, x: usize, y: usize) -> (f32, f32) {
@@ -227,14 +339,24 @@ impl Gradients {
         (self.gx[i], self.gy[i])
     }
 
+    /// The gradient's magnitude at pixel `(x, y)`; zero outside the box.
+    #[inline]
+    pub fn mag(&self, x: usize, y: usize) -> f32 {
+        if x < self.x0 || y < self.y0 || x >= self.x0 + self.width || y >= self.y0 + self.height {
+            return 0.0;
+        }
+        self.mag[(y - self.y0) * self.width + (x - self.x0)]
+    }
+
     /// The gradient's magnitude at the pixel nearest `(x, y)`; zero outside the box.
     #[inline]
     pub fn mag_near(&self, x: f64, y: f64) -> f64 {
-        if x < 0.0 || y < 0.0 {
+        if x < -0.5 || y < -0.5 {
             return 0.0;
         }
-        let (gx, gy) = self.at(x.round() as usize, y.round() as usize);
-        ((gx * gx + gy * gy) as f64).sqrt()
+        // Non-negative: truncation after adding a half rounds (`f64::round` is a
+        // library call on the baseline x86-64 target).
+        self.mag((x + 0.5) as usize, (y + 0.5) as usize) as f64
     }
 }
 
@@ -254,11 +376,16 @@ mod tests {
         for sigma in [0.6, 1.0, 3.5] {
             let all = img.blur(sigma);
             let part = img.blur_box(sigma, 5, 40, 30, 47);
+            // Into an image: the box is written and the rest left as it was.
+            let mut into = Gray::new(61, 47, vec![7.0; 61 * 47]).expect("size");
+            img.blur_box_into(sigma, [5, 40, 30, 47], &mut into);
             for y in 0..47 {
                 for x in 0..61 {
                     let inside = (5..30).contains(&x) && y >= 40;
                     let want = if inside { all.at(x, y) } else { 0.0 };
                     assert!((part.at(x, y) - want).abs() < 1e-5, "{x},{y} sigma {sigma}");
+                    let kept = if inside { want } else { 7.0 };
+                    assert!((into.at(x, y) - kept).abs() < 1e-5, "{x},{y} sigma {sigma}");
                 }
             }
             // A blurred constant stays constant, edges included.
@@ -270,31 +397,71 @@ mod tests {
     }
 
     #[test]
-    fn gradients_of_a_box_are_the_whole_gradients_there() {
+    fn the_downscale_and_the_moments_are_those_computed_directly() {
+        let img = noise(61, 47, 8);
+        let (small, m) = img.downscale_with_moments(4);
+        assert_eq!((small.width, small.height), (15, 11));
+        for y in 0..11 {
+            for x in 0..15 {
+                let mut s = 0.0;
+                for dy in 0..4 {
+                    for dx in 0..4 {
+                        s += img.at(4 * x + dx, 4 * y + dy);
+                    }
+                }
+                assert!((small.at(x, y) - s / 16.0).abs() < 1e-6, "{x},{y}");
+                assert!((img.block_mean(4, x, y) - s / 16.0).abs() < 1e-6);
+            }
+        }
+        let n = img.data.len() as f64;
+        let mean = img.data.iter().map(|&v| v as f64).sum::<f64>() / n;
+        let var = img
+            .data
+            .iter()
+            .map(|&v| (v as f64 - mean).powi(2))
+            .sum::<f64>()
+            / n;
+        assert!((m.mean - mean).abs() < 1e-9 && (m.std - var.sqrt()).abs() < 1e-6);
+        let lo = img.data.iter().copied().fold(f32::INFINITY, f32::min);
+        let hi = img.data.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        assert_eq!((m.lo, m.hi), (lo, hi));
+        // One NaN makes all of them NaN.
+        let mut bad = img.clone();
+        bad.data[100] = f32::NAN;
+        let (_, m) = bad.downscale_with_moments(4);
+        assert!(m.mean.is_nan() && m.std.is_nan() && m.lo.is_nan() && m.hi.is_nan());
+    }
+
+    #[test]
+    fn gradients_of_a_box_are_sobel_inside_it_and_zero_outside() {
         let img = noise(50, 40, 4);
-        let (gx, gy) = img.gradients();
+        let p = |x: usize, y: usize| img.at(x, y);
+        let sobel = |x: usize, y: usize| {
+            let gx = (p(x + 1, y - 1) + 2.0 * p(x + 1, y) + p(x + 1, y + 1)
+                - p(x - 1, y - 1)
+                - 2.0 * p(x - 1, y)
+                - p(x - 1, y + 1))
+                * 0.125;
+            let gy = (p(x - 1, y + 1) + 2.0 * p(x, y + 1) + p(x + 1, y + 1)
+                - p(x - 1, y - 1)
+                - 2.0 * p(x, y - 1)
+                - p(x + 1, y - 1))
+                * 0.125;
+            (gx, gy)
+        };
+        // The box is kept one pixel off the border: x 1..20, y 10..39.
         let g = img.gradients_box(0, 10, 20, 45);
         for y in 0..40 {
             for x in 0..50 {
                 let inside = (1..20).contains(&x) && (10..39).contains(&y);
-                let want = if inside {
-                    (gx[y * 50 + x], gy[y * 50 + x])
-                } else {
-                    (0.0, 0.0)
-                };
-                assert_eq!(g.at(x, y), want, "{x},{y}");
+                let (gx, gy) = g.at(x, y);
+                let (wx, wy) = if inside { sobel(x, y) } else { (0.0, 0.0) };
+                assert!((gx - wx).abs() < 1e-6 && (gy - wy).abs() < 1e-6, "{x},{y}");
+                assert!((g.mag(x, y) - wx.hypot(wy)).abs() < 1e-6, "{x},{y}");
             }
         }
-        // The whole image's gradients are Sobel's inside and zero on the border.
-        let p = |x: usize, y: usize| img.at(x, y);
-        let (x, y) = (7, 5);
-        let sx = (p(x + 1, y - 1) + 2.0 * p(x + 1, y) + p(x + 1, y + 1)
-            - p(x - 1, y - 1)
-            - 2.0 * p(x - 1, y)
-            - p(x - 1, y + 1))
-            * 0.125;
-        assert!((gx[y * 50 + x] - sx).abs() < 1e-6);
-        assert!((0..50).all(|x| gx[x] == 0.0 && gy[39 * 50 + x] == 0.0));
-        assert!((0..40).all(|y| gx[y * 50] == 0.0 && gy[y * 50 + 49] == 0.0));
+        // The magnitude at the nearest pixel.
+        assert_eq!(g.mag_near(4.4, 12.6), g.mag(4, 13) as f64);
+        assert_eq!(g.mag_near(-3.0, 12.0), 0.0);
     }
 }

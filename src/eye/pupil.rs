@@ -7,7 +7,7 @@
 //! RANSAC) with a confidence.
 
 use super::ellipse::{fit, Conic, Ellipse};
-use super::image::Gray;
+use super::image::{Gray, Moments};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -83,27 +83,32 @@ impl PupilObs {
 /// first.
 fn frst_dark(img: &Gray, radii: &[usize], alpha: f64, count: usize) -> Vec<(usize, usize, f64)> {
     let (w, h) = (img.width, img.height);
-    let (gx, gy) = img.gradients();
-    let mags: Vec<f32> = gx
-        .iter()
-        .zip(&gy)
-        .map(|(a, b)| (a * a + b * b).sqrt())
-        .collect();
-    let mut sorted = mags.clone();
-    let q = sorted.len() * 3 / 4;
-    let beta = sorted.select_nth_unstable_by(q, f32::total_cmp).1.max(1e-4);
+    let grad = img.gradients_box(0, 0, w, h);
+    let (gx, gy, mags) = grad.parts();
+    // The 75th percentile of the magnitudes, the image's zero border included.
+    let q = w * h * 3 / 4;
+    let border = w * h - grad.width * grad.height;
+    let beta = if q < border {
+        0.0
+    } else {
+        let mut sorted = mags.to_vec();
+        *sorted.select_nth_unstable_by(q - border, f32::total_cmp).1
+    }
+    .max(1e-4);
     // The strong gradients, once: where they are, their direction and magnitude.
-    let mut strong: Vec<(u32, u32, f32, f32, f32)> = Vec::with_capacity(w * h / 4 + 1);
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w.saturating_sub(1) {
-            let i = y * w + x;
-            let g = mags[i];
-            if g > beta {
-                strong.push((x as u32, y as u32, gx[i] / g, gy[i] / g, g));
-            }
+    let mut strong: Vec<(i32, i32, f32, f32, f32)> = Vec::with_capacity(w * h / 4 + 1);
+    for (i, &g) in mags.iter().enumerate() {
+        if g > beta {
+            let (x, y) = (grad.x0 + i % grad.width, grad.y0 + i / grad.width);
+            strong.push((x as i32, y as i32, gx[i] / g, gy[i] / g, g));
         }
     }
-    let mut total = vec![0.0f64; w * h];
+    let mut total = vec![0.0f32; w * h];
+    // The wider radii's responses are blurred at half resolution, where their kernels
+    // are half as long over a quarter of the pixels, and summed there.
+    let (hw, hh) = (w / 2, h / 2);
+    let mut low = vec![0.0f32; hw * hh];
+    let mut any_low = false;
     let mut o = vec![0.0f32; w * h];
     let mut m = vec![0.0f32; w * h];
     let mut f = Gray {
@@ -111,19 +116,25 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64, count: usize) -> Vec<(usiz
         height: h,
         data: vec![0.0; w * h],
     };
+    let mut half = Gray {
+        width: hw,
+        height: hh,
+        data: vec![0.0; hw * hh],
+    };
     for &n in radii {
         o.fill(0.0);
         m.fill(0.0);
         let nf = n as f32;
+        let (wi, hi) = (w as i32, h as i32);
         for &(x, y, ux, uy, g) in &strong {
             // The gradient points from dark to bright: a dark centre lies
             // against it.
-            let px = x as isize - round((ux * nf) as f64);
-            let py = y as isize - round((uy * nf) as f64);
-            if px < 0 || py < 0 || px >= w as isize || py >= h as isize {
+            let px = x - round_f32(ux * nf);
+            let py = y - round_f32(uy * nf);
+            if px < 0 || py < 0 || px >= wi || py >= hi {
                 continue;
             }
-            let j = py as usize * w + px as usize;
+            let j = (py * wi + px) as usize;
             o[j] += 1.0;
             m[j] += g;
         }
@@ -143,32 +154,74 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64, count: usize) -> Vec<(usiz
                 *d = mi * inv * (oi.min(kn) * inv).powf(alpha as f32);
             }
         }
-        let fb = f.blur(sigma.max(0.5));
-        for (t, v) in total.iter_mut().zip(&fb.data) {
-            *t += *v as f64;
+        if sigma >= HALF_RES_SIGMA && hw >= 8 && hh >= 8 {
+            // 2x2 means; the means and the bilinear upsampling below blur by about
+            // 0.9 px^2 themselves.
+            for (yy, row) in half.data.chunks_mut(hw).enumerate() {
+                let (r0, r1) = (&f.data[2 * yy * w..], &f.data[(2 * yy + 1) * w..]);
+                for (xx, d) in row.iter_mut().enumerate() {
+                    *d = 0.25 * (r0[2 * xx] + r0[2 * xx + 1] + r1[2 * xx] + r1[2 * xx + 1]);
+                }
+            }
+            let fb = half.blur(0.5 * (sigma * sigma - 0.9).sqrt());
+            for (t, v) in low.iter_mut().zip(&fb.data) {
+                *t += v;
+            }
+            any_low = true;
+        } else {
+            let fb = f.blur(sigma.max(0.5));
+            for (t, v) in total.iter_mut().zip(&fb.data) {
+                *t += v;
+            }
+        }
+    }
+    if any_low {
+        // Bilinear, full-resolution pixel x at half-resolution coordinate (x - 0.5) / 2.
+        let at = |v: usize, n: usize| {
+            let u = ((v as f32 - 0.5) * 0.5).clamp(0.0, (n - 1) as f32);
+            let i = (u as usize).min(n.saturating_sub(2));
+            (i, u - i as f32)
+        };
+        let cols: Vec<(usize, f32)> = (0..w).map(|x| at(x, hw)).collect();
+        for y in 0..h {
+            let (j, fy) = at(y, hh);
+            let (a, b) = (&low[j * hw..(j + 1) * hw], &low[(j + 1) * hw..(j + 2) * hw]);
+            for (t, &(i, fx)) in total[y * w..(y + 1) * w].iter_mut().zip(&cols) {
+                let top = a[i] + fx * (a[i + 1] - a[i]);
+                let bot = b[i] + fx * (b[i + 1] - b[i]);
+                *t += top + fy * (bot - top);
+            }
         }
     }
     // The strongest peaks, each the largest response within `sep` pixels, strongest
     // first.
     let sep = radii.first().copied().unwrap_or(2).max(3) as isize;
-    let mut order: Vec<usize> = Vec::new();
-    for y in 1..h.saturating_sub(1) {
-        for x in 1..w - 1 {
-            let i = y * w + x;
-            let v = total[i];
-            if v > 0.0
-                && v >= total[i - 1]
-                && v >= total[i + 1]
-                && v >= total[i - w - 1]
-                && v >= total[i - w]
-                && v >= total[i - w + 1]
-                && v >= total[i + w - 1]
-                && v >= total[i + w]
-                && v >= total[i + w + 1]
-            {
-                order.push(i);
+    // Local maxima: at least each row's largest of three in the rows above, at and
+    // below, found without branches (which the compiler did not remove from eight
+    // comparisons joined by `&&`, and the processor mispredicted).
+    let mut row_max = vec![f32::INFINITY; w * h];
+    if w >= 3 {
+        for (t, r) in total.chunks_exact(w).zip(row_max.chunks_exact_mut(w)) {
+            for (((d, &a), &b), &c) in r[1..w - 1].iter_mut().zip(t).zip(&t[1..]).zip(&t[2..]) {
+                let ab = if a > b { a } else { b };
+                *d = if ab > c { ab } else { c };
             }
         }
+    }
+    let mut order: Vec<usize> = Vec::new();
+    let mut is_max = vec![false; w];
+    for y in 1..h.saturating_sub(1) {
+        let row = &total[y * w..(y + 1) * w];
+        let (above, at, below) = (
+            &row_max[(y - 1) * w..y * w],
+            &row_max[y * w..(y + 1) * w],
+            &row_max[(y + 1) * w..(y + 2) * w],
+        );
+        // Branch-free, so that it vectorises; the few maxima are then listed.
+        for ((((m, &v), &a), &b), &c) in is_max.iter_mut().zip(row).zip(above).zip(at).zip(below) {
+            *m = (v > 0.0) & (v >= a) & (v >= b) & (v >= c);
+        }
+        order.extend((1..w - 1).filter(|&x| is_max[x]).map(|x| y * w + x));
     }
     order.sort_unstable_by(|&a, &b| total[b].total_cmp(&total[a]));
     let mut peaks: Vec<(usize, usize, f64)> = Vec::new();
@@ -178,7 +231,7 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64, count: usize) -> Vec<(usiz
             (px as isize - x as isize).abs() <= sep && (py as isize - y as isize).abs() <= sep
         });
         if !near {
-            peaks.push((x, y, total[i] / radii.len() as f64));
+            peaks.push((x, y, total[i] as f64 / radii.len() as f64));
             if peaks.len() == count {
                 break;
             }
@@ -186,6 +239,16 @@ fn frst_dark(img: &Gray, radii: &[usize], alpha: f64, count: usize) -> Vec<(usiz
     }
     peaks
 }
+
+/// `v.round()` for a vote's offset: half away from zero, without a library call.
+#[inline]
+fn round_f32(v: f32) -> i32 {
+    (v + 0.5f32.copysign(v)) as i32
+}
+
+/// From this blur width (coarse pixels) on, the transform's responses are blurred at
+/// half resolution.
+const HALF_RES_SIGMA: f64 = 2.0;
 
 /// `v.round()` (half away from zero) as an integer, without the library call that
 /// `f64::round` is on the baseline x86-64 target (no SSE4.1).
@@ -198,55 +261,28 @@ fn round(v: f64) -> isize {
     }
 }
 
-/// Bright, small blobs (glint candidates, with sub-pixel centroids) and the image's
-/// darkest and brightest values (NaN when any pixel is).
-fn glints(img: &Gray) -> (Vec<GlintObs>, f32, f32) {
-    // Mean, variance and range in one pass: f32 lanes over rows (which vectorise), f64
-    // across.
-    let n = img.data.len() as f64;
-    let (mut s1, mut s2) = (0.0f64, 0.0f64);
-    let (mut lo, mut hi) = ([f32::INFINITY; 8], [f32::NEG_INFINITY; 8]);
-    for row in img.data.chunks(img.width) {
-        let mut a = [0.0f32; 8];
-        let mut b = [0.0f32; 8];
-        let mut lanes = row.chunks_exact(8);
-        for c in &mut lanes {
-            for k in 0..8 {
-                a[k] += c[k];
-                b[k] += c[k] * c[k];
-                lo[k] = if c[k] < lo[k] { c[k] } else { lo[k] };
-                hi[k] = if c[k] > hi[k] { c[k] } else { hi[k] };
-            }
-        }
-        for &v in lanes.remainder() {
-            a[0] += v;
-            b[0] += v * v;
-            lo[0] = lo[0].min(v);
-            hi[0] = hi[0].max(v);
-        }
-        s1 += a.iter().map(|&v| v as f64).sum::<f64>();
-        s2 += b.iter().map(|&v| v as f64).sum::<f64>();
+/// Bright, small blobs (glint candidates, with sub-pixel centroids) in `img`, whose
+/// values have the moments `m`.
+fn glints(img: &Gray, m: &Moments) -> Vec<GlintObs> {
+    if m.mean.is_nan() {
+        return Vec::new();
     }
-    if s1.is_nan() {
-        return (Vec::new(), f32::NAN, f32::NAN);
-    }
-    let lo = lo.iter().copied().fold(f32::INFINITY, f32::min);
-    let hi = hi.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mean = s1 / n;
-    let var = (s2 / n - mean * mean).max(0.0);
     // Saturated glints must pass even when a dark frame or bright skin widens the spread.
-    let thr = (mean + 5.0 * var.sqrt()).clamp(0.75, 0.95) as f32;
+    let thr = (m.mean + 5.0 * m.std).clamp(0.75, 0.95) as f32;
     let (w, h) = (img.width, img.height);
-    // Most of a frame is below the threshold: it is scanned eight pixels at a time,
-    // and the visited mask is made at the first bright pixel.
+    // Most of a frame is below the threshold: it is scanned sixteen pixels at a time
+    // (by their maximum, which vectorises), and the visited mask is made at the first
+    // bright pixel.
     let mut seen: Vec<bool> = Vec::new();
     let mut out = Vec::new();
-    for (k, chunk) in img.data.chunks(8).enumerate() {
-        // Without a short circuit, so that the test vectorises.
-        if !chunk.iter().fold(false, |any, &v| any | (v >= thr)) {
+    for (k, chunk) in img.data.chunks(16).enumerate() {
+        let top = chunk
+            .iter()
+            .fold(f32::NEG_INFINITY, |a, &v| if v > a { v } else { a });
+        if top < thr {
             continue;
         }
-        for start in k * 8..k * 8 + chunk.len() {
+        for start in k * 16..k * 16 + chunk.len() {
             if img.data[start] < thr {
                 continue;
             }
@@ -266,18 +302,11 @@ fn glints(img: &Gray) -> (Vec<GlintObs>, f32, f32) {
                 sy += wv * y as f64;
                 sw += wv;
                 area += 1;
-                for (nx, ny) in [
-                    (x.wrapping_sub(1), y),
-                    (x + 1, y),
-                    (x, y.wrapping_sub(1)),
-                    (x, y + 1),
-                ] {
-                    if nx < w && ny < h {
-                        let j = ny * w + nx;
-                        if !seen[j] && img.data[j] >= thr {
-                            seen[j] = true;
-                            stack.push(j);
-                        }
+                for (nx, ny) in neighbours(x, y, w, h) {
+                    let j = ny * w + nx;
+                    if !seen[j] && img.data[j] >= thr {
+                        seen[j] = true;
+                        stack.push(j);
                     }
                 }
                 if area > 400 {
@@ -293,7 +322,7 @@ fn glints(img: &Gray) -> (Vec<GlintObs>, f32, f32) {
             }
         }
     }
-    (out, lo, hi)
+    out
 }
 
 /// Whether the blob at (`x`, `y`) of `area` pixels is a specular spot: its peak at
@@ -337,7 +366,10 @@ fn coarse_radii(cfg: &PupilConfig) -> Vec<usize> {
 
 /// Detects the pupil and glints in `img`.
 pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
-    let (glint_list, lo, hi) = glints(img);
+    let f = cfg.coarse_scale.max(1);
+    let (mut small, moments) = img.downscale_with_moments(f);
+    let (lo, hi) = (moments.lo, moments.hi);
+    let glint_list = glints(img, &moments);
     // Reject images with no contrast at once (black, white, flat).
     if hi - lo <= 0.05 || hi.is_nan() || lo.is_nan() {
         return PupilObs::none(glint_list, "no contrast");
@@ -349,17 +381,28 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
         let fill = img
             .sample(g.x, g.y + r as f64 + 1.0)
             .min(img.sample(g.x, g.y - r as f64 - 1.0));
+        let (gx, gy) = (g.x.round() as isize, g.y.round() as isize);
         for dy in -r..=r {
             for dx in -r..=r {
-                let (x, y) = (g.x.round() as isize + dx, g.y.round() as isize + dy);
+                let (x, y) = (gx + dx, gy + dy);
                 if x >= 0 && y >= 0 && (x as usize) < img.width && (y as usize) < img.height {
                     filled.data[y as usize * img.width + x as usize] = fill;
                 }
             }
         }
+        // The downscaled image's blocks under the fill, again from the filled image.
+        let blocks = |c: isize, n: usize| {
+            ((c - r).max(0) as usize / f)..=(((c + r).max(0) as usize / f).min(n.max(1) - 1))
+        };
+        if !small.data.is_empty() {
+            for by in blocks(gy, small.height) {
+                for bx in blocks(gx, small.width) {
+                    small.data[by * small.width + bx] = filled.block_mean(f, bx, by);
+                }
+            }
+        }
     }
-    let f = cfg.coarse_scale.max(1);
-    let small = filled.downscale(f).blur(1.0);
+    let small = small.blur(1.0);
     let radii = coarse_radii(cfg);
     let contrast = (hi - lo) as f64;
     let peaks = frst_dark(&small, &radii, cfg.frst_alpha, 3);
@@ -411,29 +454,32 @@ fn refine(
     // filled in), its centroid and equivalent radius. The blurred image is needed
     // only as far as the region can grow (the rest of a 400x400 frame is skin).
     let region = cfg.max_radius_px * 1.2;
-    let reach = region + 4.0;
-    let (bx0, by0) = (
-        (coarse[0] - reach).max(0.0) as usize,
-        (coarse[1] - reach).max(0.0) as usize,
-    );
-    let (bx1, by1) = (
-        ((coarse[0] + reach).max(0.0) as usize + 1).min(img.width),
-        ((coarse[1] + reach).max(0.0) as usize + 1).min(img.height),
-    );
-    let sm = filled.blur_box(1.0, bx0, by0, bx1, by1);
+    let full = region + 4.0;
+    // The box within `reach` of the coarse centre.
+    let boxed = |reach: f64| {
+        [
+            (coarse[0] - reach).max(0.0) as usize,
+            (coarse[1] - reach).max(0.0) as usize,
+            ((coarse[0] + reach).max(0.0) as usize + 1).min(img.width),
+            ((coarse[1] + reach).max(0.0) as usize + 1).min(img.height),
+        ]
+    };
+    // The blurred image, first of the disc at the coarse centre only.
+    let mut sm = Gray {
+        width: img.width,
+        height: img.height,
+        data: vec![0.0; img.data.len()],
+    };
+    let disc_r = cfg.min_radius_px * 0.75;
+    filled.blur_box_into(1.0, boxed(disc_r + 1.0), &mut sm);
     // The pupil's brightness: median and robust spread of the disc at the coarse centre.
-    let mut disc = ring_values(&sm, coarse, 0.0, cfg.min_radius_px * 0.75);
+    let mut disc = ring_values(&sm, coarse, 0.0, disc_r);
     let d0 = percentile(&mut disc, 0.5);
     // The surround's brightness from the downscaled image (its ring reaches 1.8 times
     // the largest pupil radius out).
     let to_small = |v: f64| (v + 0.5) / f as f64 - 0.5;
-    let d1 = img_percentile_ring(
-        small,
-        [to_small(coarse[0]), to_small(coarse[1])],
-        0.0,
-        region * 1.5 / f as f64,
-        0.6,
-    );
+    let coarse_small = [to_small(coarse[0]), to_small(coarse[1])];
+    let d1 = img_percentile_ring(small, coarse_small, 0.0, region * 1.5 / f as f64, 0.6);
     if d1 - d0 <= 0.04 || d1.is_nan() || d0.is_nan() {
         return Err(format!(
             "blob at {coarse:?} is not darker than its surround ({d0:.3} vs {d1:.3})"
@@ -444,8 +490,31 @@ fn refine(
     // quarter of the way to the skin.
     let sigma = mad_sigma(&mut disc, d0);
     let dark_thr = d0 + (0.25 * (d1 - d0)).min((5.0 * sigma).max(0.05));
-    let Some((centre, r0, prior)) =
-        dark_region(&sm, coarse, cfg.min_radius_px, region, dark_thr as f32)
+    // The blurred box: as far as the downscaled image's dark region suggests, with room
+    // for the edge window, and the whole reach when the region grows to its limit there
+    // (the result is then the same as with the whole reach from the start).
+    let mut reach = dark_reach(small, coarse_small, region / f as f64, dark_thr as f32)
+        .map_or(full, |r| ((r + 2.0) * f as f64 * 1.3 + 10.0).min(full));
+    let whole = boxed(full);
+    let mut blurred = boxed(reach);
+    filled.blur_box_into(1.0, blurred, &mut sm);
+    let found = loop {
+        let cap = (reach - 4.0).min(region);
+        match dark_region(&sm, coarse, cfg.min_radius_px, cap, dark_thr as f32) {
+            Some(d) if d.capped && reach < full => {
+                reach = full;
+                blurred = whole;
+                filled.blur_box_into(1.0, whole, &mut sm);
+            }
+            found => break found,
+        }
+    };
+    let Some(DarkRegion {
+        centre,
+        r0,
+        moments: prior,
+        ..
+    }) = found
     else {
         return Err(format!("no dark region at {coarse:?}"));
     };
@@ -472,6 +541,7 @@ fn refine(
             .min(n - 2)
             .min(b.saturating_sub(4))
     };
+    let [bx0, by0, bx1, by1] = whole;
     let (x0, x1) = (
         lo(centre[0], coarse[0], bx0),
         hi(centre[0], coarse[0], bx1, img.width),
@@ -482,6 +552,12 @@ fn refine(
     );
     if x1 <= x0 + 4 || y1 <= y0 + 4 {
         return Err("blob at the image border".into());
+    }
+    // The gradients read the blurred image from 3 px before the window to 3 px after.
+    let inside =
+        |b: [usize; 4]| b[0] + 3 <= x0 && b[1] + 3 <= y0 && x1 + 4 <= b[2] && y1 + 4 <= b[3];
+    if !inside(blurred) {
+        filled.blur_box_into(1.0, whole, &mut sm);
     }
     let grad = sm.gradients_box(x0 - 2, y0 - 2, x1 + 3, y1 + 3);
     let mut pts: Vec<[f64; 2]> = Vec::new();
@@ -500,11 +576,11 @@ fn refine(
             if rho2 < rho_lo || rho2 > rho_hi {
                 continue;
             }
-            let (gx, gy) = grad.at(x, y);
-            let m0 = (gx * gx + gy * gy).sqrt();
+            let m0 = grad.mag(x, y);
             if m0 < 0.01 {
                 continue;
             }
+            let (gx, gy) = grad.at(x, y);
             let (ux, uy) = ((gx / m0) as f64, (gy / m0) as f64);
             // Non-maximum suppression along the gradient, with a parabola
             // through the three magnitudes for the sub-pixel position.
@@ -538,10 +614,9 @@ fn refine(
             if inside > dark_thr || outside < dark_thr {
                 continue;
             }
-            if glint_list
-                .iter()
-                .any(|g| (g.x - px).hypot(g.y - py) < (g.area_px as f64).sqrt() + 3.0)
-            {
+            if glint_list.iter().any(|g| {
+                (g.x - px).powi(2) + (g.y - py).powi(2) < ((g.area_px as f64).sqrt() + 3.0).powi(2)
+            }) {
                 continue;
             }
             pts.push([px, py]);
@@ -579,7 +654,7 @@ fn refine(
         let beat = best.as_ref().map_or(0, |b| b.1);
         let (mut count, mut misses) = (0, 0);
         for p in &pts {
-            if c.sampson(p[0], p[1]) < cfg.inlier_px {
+            if c.within(p[0], p[1], cfg.inlier_px) {
                 count += 1;
             } else {
                 misses += 1;
@@ -600,7 +675,7 @@ fn refine(
         Some((c, _)) => pts
             .iter()
             .copied()
-            .filter(|p| c.sampson(p[0], p[1]) < cfg.inlier_px)
+            .filter(|p| c.within(p[0], p[1], cfg.inlier_px))
             .collect(),
         None => Vec::new(),
     };
@@ -612,7 +687,7 @@ fn refine(
         inliers = pts
             .iter()
             .copied()
-            .filter(|p| c.sampson(p[0], p[1]) < cfg.inlier_px)
+            .filter(|p| c.within(p[0], p[1], cfg.inlier_px))
             .collect();
     }
     let Some(e) = ellipse else {
@@ -738,15 +813,9 @@ pub fn detect_all(images: &[Gray], cfg: &PupilConfig) -> Vec<PupilObs> {
 }
 
 /// The 4-connected region darker than `thr` grown from the darkest pixel
-/// within `seed_r` of `c` (and at most `max_r` from it): centroid and
-/// equivalent radius.
-fn dark_region(
-    img: &Gray,
-    c: [f64; 2],
-    seed_r: f64,
-    max_r: f64,
-    thr: f32,
-) -> Option<([f64; 2], f64, Ellipse)> {
+/// within `seed_r` of `c` (and at most `max_r` from it), through pixels whose 2-px
+/// cross is dark too. It reads `img` within `max_r + 2` of `c`.
+fn dark_region(img: &Gray, c: [f64; 2], seed_r: f64, max_r: f64, thr: f32) -> Option<DarkRegion> {
     let (w, h) = (img.width, img.height);
     let mut seed = None;
     let mut best = f32::INFINITY;
@@ -785,6 +854,7 @@ fn dark_region(
     seen[at(sx0, sy0)] = true;
     let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
     let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    let mut capped = false;
     while let Some((x, y)) = stack.pop() {
         let (fx, fy) = (x as f64, y as f64);
         sx += fx;
@@ -793,17 +863,13 @@ fn dark_region(
         syy += fy * fy;
         sxy += fx * fy;
         n += 1.0;
-        for (nx, ny) in [
-            (x.wrapping_sub(1), y),
-            (x + 1, y),
-            (x, y.wrapping_sub(1)),
-            (x, y + 1),
-        ] {
-            if nx >= w || ny >= h {
+        for (nx, ny) in neighbours(x, y, w, h) {
+            let (fx, fy) = (nx as f64 - c[0], ny as f64 - c[1]);
+            if fx * fx + fy * fy > max_r * max_r {
+                capped = true;
                 continue;
             }
-            let (fx, fy) = (nx as f64 - c[0], ny as f64 - c[1]);
-            if fx * fx + fy * fy > max_r * max_r || seen[at(nx, ny)] {
+            if seen[at(nx, ny)] {
                 continue;
             }
             // Grow only through pixels whose 2-px cross is dark too, so thin
@@ -841,7 +907,70 @@ fn dark_region(
         b: 2.0 * l2.sqrt() + 2.0,
         angle_rad: 0.5 * (2.0 * vxy).atan2(vxx - vyy),
     };
-    Some(([mx, my], (n / std::f64::consts::PI).sqrt() + 2.0, moments))
+    let r0 = (n / std::f64::consts::PI).sqrt() + 2.0;
+    Some(DarkRegion {
+        centre: [mx, my],
+        r0,
+        moments,
+        capped,
+    })
+}
+
+/// The 4-connected neighbours of pixel `(x, y)` inside a `w` x `h` image.
+#[inline]
+fn neighbours(x: usize, y: usize, w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
+    [
+        (x.wrapping_sub(1), y),
+        (x + 1, y),
+        (x, y.wrapping_sub(1)),
+        (x, y + 1),
+    ]
+    .into_iter()
+    .filter(move |&(nx, ny)| nx < w && ny < h)
+}
+
+/// What [`dark_region`] finds.
+struct DarkRegion {
+    /// The centroid.
+    centre: [f64; 2],
+    /// The equivalent radius.
+    r0: f64,
+    /// The ellipse of the region's second moments.
+    moments: Ellipse,
+    /// Whether growth stopped anywhere at `max_r` (a wider limit may give more).
+    capped: bool,
+}
+
+/// How far (pixels) the 4-connected region of `img` darker than `thr` around `c`
+/// reaches from it, up to `max_r`; `None` when `c`'s pixel is not dark. A cheap
+/// estimate on the downscaled image of the full-resolution region's size.
+fn dark_reach(img: &Gray, c: [f64; 2], max_r: f64, thr: f32) -> Option<f64> {
+    let (w, h) = (img.width, img.height);
+    let (cx, cy) = (round(c[0]), round(c[1]));
+    if cx < 0 || cy < 0 || cx as usize >= w || cy as usize >= h {
+        return None;
+    }
+    let start = cy as usize * w + cx as usize;
+    if img.data[start] >= thr {
+        return None;
+    }
+    let mut seen = vec![false; w * h];
+    seen[start] = true;
+    let mut stack = vec![start];
+    let mut far2 = 0.0f64;
+    while let Some(i) = stack.pop() {
+        let (x, y) = (i % w, i / w);
+        far2 = far2.max((x as f64 - c[0]).powi(2) + (y as f64 - c[1]).powi(2));
+        for (nx, ny) in neighbours(x, y, w, h) {
+            let j = ny * w + nx;
+            let d2 = (nx as f64 - c[0]).powi(2) + (ny as f64 - c[1]).powi(2);
+            if !seen[j] && d2 <= max_r * max_r && img.data[j] < thr {
+                seen[j] = true;
+                stack.push(j);
+            }
+        }
+    }
+    Some(far2.sqrt())
 }
 
 /// 1.4826 times the median absolute deviation of `v` from `median`: a robust standard
@@ -857,15 +986,19 @@ fn mad_sigma(v: &mut [f64], median: f64) -> f64 {
 fn ring_values(img: &Gray, c: [f64; 2], r0: f64, r1: f64) -> Vec<f64> {
     let mut v = Vec::new();
     let r1i = r1.ceil() as isize;
+    let (lo, hi) = (r0.max(0.0).powi(2), r1 * r1);
+    let (cx, cy) = (c[0].round() as isize, c[1].round() as isize);
     for dy in -r1i..=r1i {
+        let y = cy + dy;
+        if y < 0 || y as usize >= img.height {
+            continue;
+        }
+        let row = &img.data[y as usize * img.width..(y as usize + 1) * img.width];
         for dx in -r1i..=r1i {
-            let d = ((dx * dx + dy * dy) as f64).sqrt();
-            if d < r0 || d > r1 {
-                continue;
-            }
-            let (x, y) = (c[0].round() as isize + dx, c[1].round() as isize + dy);
-            if x >= 0 && y >= 0 && (x as usize) < img.width && (y as usize) < img.height {
-                v.push(img.at(x as usize, y as usize) as f64);
+            let d2 = (dx * dx + dy * dy) as f64;
+            let x = cx + dx;
+            if d2 >= lo && d2 <= hi && x >= 0 && (x as usize) < img.width {
+                v.push(row[x as usize] as f64);
             }
         }
     }
@@ -999,8 +1132,35 @@ mod tests {
     }
 
     #[test]
+    fn the_dark_region_says_when_its_limit_stopped_it() {
+        let img = disc_image(100.0, 80.0, 30.0).blur(1.0);
+        let c = [100.0, 80.0];
+        let near = dark_region(&img, c, 8.0, 15.0, 0.3).expect("a region");
+        assert!(near.capped && near.r0 < 20.0, "{}", near.r0);
+        let whole = dark_region(&img, c, 8.0, 60.0, 0.3).expect("a region");
+        assert!(
+            !whole.capped && (whole.r0 - 30.0).abs() < 2.0,
+            "{}",
+            whole.r0
+        );
+        assert!((whole.centre[0] - 100.0).abs() < 0.1 && (whole.centre[1] - 80.0).abs() < 0.1);
+        // The downscaled image's dark region reaches about as far, from about where it
+        // is in that image.
+        let small = img.downscale(4);
+        let r = dark_reach(&small, [24.625, 19.625], 30.0, 0.3).expect("dark there");
+        assert!((r * 4.0 - 30.0).abs() < 6.0, "{r}");
+        assert!(dark_reach(&small, [2.0, 2.0], 30.0, 0.3).is_none());
+    }
+
+    #[test]
     fn finds_a_dark_disc_to_a_tenth_of_a_pixel() {
-        for (cx, cy, r) in [(100.3, 80.6, 20.0), (60.8, 70.2, 9.0), (140.1, 90.9, 30.0)] {
+        // The largest is wider than the blurred box the downscaled image first suggests.
+        for (cx, cy, r) in [
+            (100.3, 80.6, 20.0),
+            (60.8, 70.2, 9.0),
+            (140.1, 90.9, 30.0),
+            (100.4, 80.3, 62.0),
+        ] {
             let o = detect(&disc_image(cx, cy, r), &PupilConfig::default());
             let e = o
                 .ellipse
