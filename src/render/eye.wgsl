@@ -9,20 +9,28 @@ struct EyeUniform {
     cam_z: vec4<f32>,
     cam_pos: vec4<f32>,
     intr: vec4<f32>,       // fx, fy, cx, cy
-    dims: vec4<u32>,       // width, height, samples per axis, noise seed
+    dims: vec4<u32>,       // width, height, samples per axis (= SAMPLES), noise seed
     eye: vec4<f32>,        // rotation centre, eyeball radius
     cornea: vec4<f32>,     // centre, radius
     pupil: vec4<f32>,      // centre, radius
     axis: vec4<f32>,       // optical axis, iris radius
     lid: vec4<f32>,        // shell radius, upper deg, lower deg, openness
     optics: vec4<f32>,     // refractive index, exposure, noise sigma, blur spread
-    misc: vec4<f32>,       // led count, glint gain, led radius, iris seed
+    misc: vec4<f32>,       // led count (= LEDS), glint gain, led radius, iris seed
     lidf: vec4<f32>,       // upper follow, lower follow, gaze elevation deg
     leds: array<vec4<f32>, 4>,
 };
 
-// Read-only storage, not uniform: lavapipe would compile a shader variant per frame.
-@group(0) @binding(0) var<storage, read> u: EyeUniform;
+// A uniform buffer: lavapipe (Mesa 22.3) reads a storage buffer lane by lane, which
+// made this shader more than three times slower. Lavapipe also compiles a variant of
+// a shader for each new value of a uniform that decides a branch or a loop's end by
+// itself (keeping each, about 2 MB), so no branch or loop here may depend on `u`
+// alone: the loops' counts are the pipeline constants below, fixed per pipeline.
+@group(0) @binding(0) var<uniform> u: EyeUniform;
+
+// Samples per pixel along each axis, and the number of LEDs.
+override SAMPLES: u32 = 2u;
+override LEDS: u32 = 4u;
 
 const SKIN: u32 = 1u;
 const LASH: u32 = 2u;
@@ -69,7 +77,7 @@ fn lid_open(p: vec3<f32>) -> vec2<f32> {
 
 fn irradiance(x: vec3<f32>, n: vec3<f32>) -> f32 {
     var e = 0.0;
-    for (var i = 0u; i < u32(u.misc.x); i++) {
+    for (var i = 0u; i < LEDS; i++) {
         let l = u.leds[i].xyz - x;
         let d2 = dot(l, l);
         e += max(dot(n, l * inverseSqrt(d2)), 0.0) * 250.0 / d2;
@@ -128,7 +136,7 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
         // Glints: the reflected ray passing near an LED.
         let r = reflect(d, n);
         var g = 0.0;
-        for (var i = 0u; i < u32(u.misc.x); i++) {
+        for (var i = 0u; i < LEDS; i++) {
             let to_l = u.leds[i].xyz - s;
             let along = dot(to_l, r);
             if (along > 0.0) {
@@ -196,7 +204,7 @@ fn vs_full(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
 @fragment
 fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     let gid = vec2<u32>(u32(frag.x), u32(frag.y));
-    let n = max(u.dims.z, 1u);
+    let n = SAMPLES;
     let spread = u.optics.w;
     var sum = 0.0;
     var pupil = 0.0;

@@ -171,11 +171,13 @@ impl Renderer {
             entries: &[wgpu::BindGroupLayoutEntry {
                 binding: 0,
                 visibility: wgpu::ShaderStages::VERTEX | wgpu::ShaderStages::FRAGMENT,
-                // A storage buffer, not a uniform: lavapipe specialises shaders on the
-                // contents of small uniform buffers, compiling (and keeping) a new variant
-                // for every frame's values, about 2 MB each (this exhausted 24 GB in a study).
+                // A uniform buffer: lavapipe (Mesa 22.3) reads storage buffers lane by
+                // lane, which made the scene pass twice as slow. Lavapipe compiles (and
+                // keeps, about 2 MB each) a shader variant for each new value of a uniform
+                // that alone decides a branch or a loop's end, which once exhausted 24 GB in
+                // a study: `scene.wgsl` must have none (tests/render_memory.rs checks).
                 ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage { read_only: true },
+                    ty: wgpu::BufferBindingType::Uniform,
                     has_dynamic_offset: false,
                     min_binding_size: None,
                 },
@@ -282,7 +284,7 @@ impl Renderer {
         let uniform = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("frame"),
             size: std::mem::size_of::<FrameUniform>() as u64,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
         let shadow = device.create_texture(&wgpu::TextureDescriptor {

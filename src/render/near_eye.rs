@@ -1,4 +1,4 @@
-//! Near-eye IR images on the GPU (a compute shader, `eye.wgsl`), with the
+//! Near-eye IR images on the GPU (a full-screen fragment pass, `eye.wgsl`), with the
 //! same geometry as the analytic ground truth in [`super::eye`].
 
 use super::eye::{EyeCamera, EyeState};
@@ -81,7 +81,11 @@ struct EyeUniform {
 }
 
 pub(super) struct EyePipeline {
-    pipeline: wgpu::RenderPipeline,
+    module: wgpu::ShaderModule,
+    layout: wgpu::PipelineLayout,
+    /// One pipeline per (samples per axis, LED count): both are loop bounds, fixed
+    /// when the pipeline is made (see `eye.wgsl`).
+    pipelines: Vec<((u32, u32), wgpu::RenderPipeline)>,
     uniform: wgpu::Buffer,
     /// The uniform's bind group, made once.
     bind: wgpu::BindGroup,
@@ -103,7 +107,7 @@ impl EyePipeline {
                 binding: 0,
                 visibility: wgpu::ShaderStages::FRAGMENT,
                 ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage { read_only: true },
+                    ty: wgpu::BufferBindingType::Uniform,
                     has_dynamic_offset: false,
                     min_binding_size: None,
                 },
@@ -115,33 +119,10 @@ impl EyePipeline {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        // A full-screen fragment pass (on lavapipe as fast as the same code
-        // as a compute shader, and simpler to read back).
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("eye"),
-            layout: Some(&pl),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_full"),
-                compilation_options: Default::default(),
-                buffers: &[],
-            },
-            primitive: wgpu::PrimitiveState::default(),
-            depth_stencil: None,
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_eye"),
-                compilation_options: Default::default(),
-                targets: &[Some(EYE_FORMAT.into())],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
         let uniform = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("eye-uniform"),
             size: std::mem::size_of::<EyeUniform>() as u64,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
         let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -153,11 +134,58 @@ impl EyePipeline {
             }],
         });
         EyePipeline {
-            pipeline,
+            module,
+            layout: pl,
+            pipelines: Vec::new(),
             uniform,
             bind,
             target: None,
         }
+    }
+
+    /// The pipeline for `samples` per axis and `leds` LEDs, made on first use.
+    fn pipeline(
+        &mut self,
+        device: &wgpu::Device,
+        samples: u32,
+        leds: u32,
+    ) -> Result<wgpu::RenderPipeline, RenderError> {
+        let key = (samples, leds);
+        if let Some((_, p)) = self.pipelines.iter().find(|(k, _)| *k == key) {
+            return Ok(p.clone());
+        }
+        // A full-screen fragment pass (on lavapipe as fast as the same code
+        // as a compute shader, and simpler to read back).
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let p = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("eye"),
+            layout: Some(&self.layout),
+            vertex: wgpu::VertexState {
+                module: &self.module,
+                entry_point: Some("vs_full"),
+                compilation_options: Default::default(),
+                buffers: &[],
+            },
+            primitive: wgpu::PrimitiveState::default(),
+            depth_stencil: None,
+            multisample: wgpu::MultisampleState::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &self.module,
+                entry_point: Some("fs_eye"),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: &[("SAMPLES", samples as f64), ("LEDS", leds as f64)],
+                    ..Default::default()
+                },
+                targets: &[Some(EYE_FORMAT.into())],
+            }),
+            multiview_mask: None,
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(RenderError::Device(e.to_string()));
+        }
+        self.pipelines.push((key, p.clone()));
+        Ok(p)
     }
 }
 
@@ -201,6 +229,8 @@ impl Renderer {
             self.eye_pipeline = Some(p);
         }
         let pipe = self.eye_pipeline.as_mut().expect("made");
+        let samples = s.samples.clamp(1, 8);
+        let pipeline = pipe.pipeline(&device, samples, cam.leds.len() as u32)?;
         let r = cam.head_from_camera.rotation.to_rotation_matrix();
         let m = r.matrix();
         let p = &eye.params;
@@ -217,7 +247,7 @@ impl Renderer {
                 1.0,
             ),
             intr: [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32],
-            dims: [k.width, k.height, s.samples.clamp(1, 8), s.noise_seed],
+            dims: [k.width, k.height, samples, s.noise_seed],
             eye: mm3(&eye.center, p.eyeball_radius_m * 1e3),
             cornea: mm3(&eye.cornea_center(), p.cornea_radius_m * 1e3),
             pupil: mm3(&eye.pupil_center(), p.pupil_radius_m * 1e3),
@@ -280,7 +310,7 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&pipe.pipeline);
+            pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, bind, &[]);
             pass.draw(0..3, 0..1);
         }

@@ -14,8 +14,8 @@ struct Frame {
     params: vec4<f32>,
 };
 
-// Read-only storage, not uniform: see the bind group layout in gpu.rs.
-@group(0) @binding(0) var<storage, read> frame: Frame;
+// No branch or loop may depend on `frame` alone: see the bind group layout in gpu.rs.
+@group(0) @binding(0) var<uniform> frame: Frame;
 @group(1) @binding(0) var shadow_map: texture_depth_2d;
 @group(1) @binding(1) var shadow_sampler: sampler_comparison;
 
