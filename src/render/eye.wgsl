@@ -91,21 +91,10 @@ struct Hit {
     glint: f32,
 };
 
-fn skin_or_lash(p: vec3<f32>, lid: vec2<f32>) -> Hit {
-    var h: Hit;
-    h.glint = 0.0;
-    let n = normalize(p - u.eye.xyz);
-    if (lid.y > 0.5) {
-        h.value = 0.05 * irradiance(p, n) + 0.02;
-        h.label = LASH;
-    } else {
-        let tex = 0.9 + 0.2 * hash2(floor(p.yz * 4.0));
-        h.value = 0.35 * tex * irradiance(p, n) + 0.04;
-        h.label = SKIN;
-    }
-    return h;
-}
-
+// Lavapipe runs a fragment shader's branches under lane masks, each lane through every
+// branch its group takes, so the lid test and the LEDs' irradiance, the costly parts, are
+// done once per sample: each surface sets the point lit, its normal and the terms of its
+// value, k * irradiance + c + c2.
 fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     var h: Hit;
     h.glint = 0.0;
@@ -115,24 +104,33 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     // the fissure between them. Whichever is met first decides.
     let t_lid = ray_sphere(o, d, u.eye.xyz, u.lid.x);
     var tc = ray_sphere(o, d, u.cornea.xyz, u.cornea.w);
-    var s = o + d * tc;
+    let s = o + d * tc;
     let on_cap = tc > 0.0 && length(s - u.eye.xyz) >= u.eye.w;
     if (!on_cap) { tc = -1.0; }
     let bulge_first = tc > 0.0 && (t_lid < 0.0 || tc < t_lid);
-    if (bulge_first) {
-        let lid = lid_open(s);
-        if (lid.x < 0.5 || lid.y > 0.5) { return skin_or_lash(s, lid); }
-    } else if (t_lid > 0.0) {
-        let at_lid = o + d * t_lid;
-        let lid = lid_open(at_lid);
-        if (lid.x < 0.5 || lid.y > 0.5) { return skin_or_lash(at_lid, lid); }
-    } else {
+    if (!bulge_first && t_lid <= 0.0) {
         h.value = 0.3 + ambient;
         h.label = SKIN;
         return h;
     }
-    if (tc > 0.0) {
-        let n = (s - u.cornea.xyz) / u.cornea.w;
+    let lp = select(o + d * t_lid, s, bulge_first);
+    let lid = lid_open(lp);
+    var p = lp;
+    var n = normalize(lp - u.eye.xyz);
+    var k = 0.0;
+    var c = ambient;
+    var c2 = 0.0;
+    h.label = SKIN;
+    if (lid.y > 0.5) {
+        k = 0.05;
+        c = 0.02;
+        h.label = LASH;
+    } else if (lid.x < 0.5) {
+        let tex = 0.9 + 0.2 * hash2(floor(lp.yz * 4.0));
+        k = 0.35 * tex;
+    } else if (tc > 0.0) {
+        p = s;
+        n = (s - u.cornea.xyz) / u.cornea.w;
         // Glints: the reflected ray passing near an LED.
         let r = reflect(d, n);
         var g = 0.0;
@@ -168,22 +166,21 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
                 label = IRIS;
             }
         }
-        h.value = base * irradiance(s, n) + ambient + u.misc.y * g;
+        k = base;
+        c2 = u.misc.y * g;
         h.label = label;
         h.glint = select(0.0, 1.0, g > 0.5);
-        return h;
+    } else {
+        let te = ray_sphere(o, d, u.eye.xyz, u.eye.w);
+        if (te > 0.0) {
+            p = o + d * te;
+            n = normalize(p - u.eye.xyz);
+            let vein = hash2(floor(p.yz * 3.0));
+            k = 0.5 + 0.1 * vein;
+            h.label = SCLERA;
+        }
     }
-    let te = ray_sphere(o, d, u.eye.xyz, u.eye.w);
-    if (te > 0.0) {
-        let p = o + d * te;
-        let n = normalize(p - u.eye.xyz);
-        let vein = hash2(floor(p.yz * 3.0));
-        h.value = (0.5 + 0.1 * vein) * irradiance(p, n) + ambient;
-        h.label = SCLERA;
-        return h;
-    }
-    h.value = ambient;
-    h.label = SKIN;
+    h.value = k * irradiance(p, n) + c + c2;
     return h;
 }
 

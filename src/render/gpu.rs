@@ -730,9 +730,11 @@ fn read_back(device: &wgpu::Device, t: &Targets) -> Result<Frame, RenderError> {
             .map_err(|e| RenderError::Readback(e.to_string()))?;
         let plane = |i: usize| &data[i * row * h..(i + 1) * row * h];
         let unpad = |p: &[u8]| -> Vec<u8> {
-            (0..h)
-                .flat_map(|y| p[y * row..y * row + w * 4].iter().copied())
-                .collect()
+            let mut out = Vec::with_capacity(w * h * 4);
+            for y in 0..h {
+                out.extend_from_slice(&p[y * row..y * row + w * 4]);
+            }
+            out
         };
         let color = unpad(plane(0));
         let depth_m: Vec<f32> = bytemuck::pod_collect_to_vec(&unpad(plane(1)));

@@ -321,30 +321,25 @@ impl Renderer {
             let data = readback
                 .get_mapped_range(..)
                 .map_err(|e| RenderError::Readback(e.to_string()))?;
-            let w = k.width as usize;
-            let px: Vec<[f32; 4]> = (0..k.height as usize)
-                .flat_map(|y| {
-                    data[y * row as usize..y * row as usize + w * 4]
-                        .chunks_exact(4)
-                        .map(|c| {
-                            [
-                                c[0] as f32 / 255.0,
-                                c[1] as f32 / 255.0,
-                                c[2] as f32 / 255.0,
-                                c[3] as f32,
-                            ]
-                        })
-                        .collect::<Vec<_>>()
-                })
-                .collect();
-            NearEyeImage {
+            let (w, n) = (k.width as usize, k.width as usize * k.height as usize);
+            let mut img = NearEyeImage {
                 width: k.width,
                 height: k.height,
-                intensity: px.iter().map(|p| p[0]).collect(),
-                pupil_coverage: px.iter().map(|p| p[1]).collect(),
-                glint_coverage: px.iter().map(|p| p[2]).collect(),
-                labels: px.iter().map(|p| p[3] as u8).collect(),
+                intensity: Vec::with_capacity(n),
+                pupil_coverage: Vec::with_capacity(n),
+                glint_coverage: Vec::with_capacity(n),
+                labels: Vec::with_capacity(n),
+            };
+            for y in 0..k.height as usize {
+                let start = y * row as usize;
+                for c in data[start..start + w * 4].chunks_exact(4) {
+                    img.intensity.push(c[0] as f32 / 255.0);
+                    img.pupil_coverage.push(c[1] as f32 / 255.0);
+                    img.glint_coverage.push(c[2] as f32 / 255.0);
+                    img.labels.push(c[3]);
+                }
             }
+            img
         };
         readback.unmap();
         // Let the device retire this frame's command buffers now.
