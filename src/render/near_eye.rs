@@ -2,7 +2,7 @@
 //! same geometry as the analytic ground truth in [`super::eye`].
 
 use super::eye::{EyeCamera, EyeState};
-use super::gpu::{RenderError, Renderer};
+use super::gpu::{uniform_buffer, RenderError, Renderer};
 use bytemuck::{Pod, Zeroable};
 use serde::{Deserialize, Serialize};
 
@@ -119,12 +119,7 @@ impl EyePipeline {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let uniform = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("eye-uniform"),
-            size: std::mem::size_of::<EyeUniform>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let uniform = uniform_buffer(device, "eye-uniform", std::mem::size_of::<EyeUniform>());
         let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("eye"),
             layout: &layout,
