@@ -8,6 +8,7 @@
 //! pose, and the calibrations (hand-eye, headset, the user's kappa). Which object the
 //! user meant is not known here; evaluation code judges that.
 
+use std::f64::consts::FRAC_PI_2;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
@@ -141,6 +142,10 @@ pub struct PipelineConfig {
     pub pupil: PupilConfig,
     pub fusion: FusionConfig,
     pub crop_px: usize,
+    /// Where the grasp view shows no grasp above threshold on the gazed surface, take it
+    /// again with the camera turned a quarter turn about its axis, then the other way
+    /// (a turn the wrist cannot take is skipped).
+    pub second_view: bool,
     pub motion: MotionConfig,
     pub lift_m: f64,
     /// Calibration targets on the table (base frame).
@@ -171,6 +176,7 @@ impl Default for PipelineConfig {
             pupil: PupilConfig::default(),
             fusion: FusionConfig::default(),
             crop_px: 224,
+            second_view: true,
             motion: MotionConfig::default(),
             lift_m: 0.10,
             calibration_targets: targets,
@@ -246,6 +252,9 @@ pub struct Latency {
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct PickLog {
     pub eye_frames: usize,
+    /// Grasp views taken (more than one where the first showed no grasp above threshold).
+    #[serde(default)]
+    pub views: usize,
     pub fixation_s: Option<f64>,
     /// Gaze ray in the base frame.
     pub gaze_origin_base: Option<[f64; 3]>,
@@ -553,109 +562,58 @@ impl<'m> Pipeline<'m> {
             observer.scene(&scene, px);
         }
 
-        // Look at it from above.
-        let close = down_camera(
-            &(point + Vector3::new(0.0, 0.0, self.cfg.close_height_m)),
+        // Look at it from above. Where the network sees no grasp above threshold on the
+        // gazed surface, look again with the camera turned a quarter turn (either way,
+        // whichever the wrist can take): the network is not invariant to the turn.
+        let mut times = Latency::default();
+        let hit = (dist, ray.sigma_rad);
+        let mut found = self.grasp_view(
+            rig,
+            &point,
+            hit,
             &base_from_camera,
+            0.0,
+            &mut times,
+            log,
+            observer,
         );
-        self.move_camera(rig, &close)?;
-        let a = Instant::now();
-        let frame = rig.rgbd()?;
-        let rgbd_ms = a.elapsed().as_secs_f64() * 1e3;
-        let base_from_camera = self.base_from_camera(rig)?;
-        observer.rgbd("grasp", &frame, &base_from_camera);
-        let k = frame.intrinsics;
-        let pc = base_from_camera.inverse() * point;
-        let (u, v) = k.project(&pc).ok_or(PipelineError::GazeOffView)?;
-        if u < 0.0 || v < 0.0 || u >= frame.width as f64 || v >= frame.height as f64 {
-            return Err(PipelineError::GazeOffView);
-        }
-        let sigma_px = k.fx * dist * ray.sigma_rad / pc.z.max(0.05);
-        let gaze = GazeInImage { u, v, sigma_px };
-        log.gaze_px = Some([u, v, sigma_px]);
-
-        // The network's input: a crop around the gaze, inside the image.
-        let p = Instant::now();
-        // Its half side in image pixels, at the zoom the model was trained at.
-        let scale = self.model.config.input_scale;
-        let half = (self.cfg.crop_px as f64 / 2.0 / scale)
-            .min(frame.width as f64 / 2.0)
-            .min(frame.height as f64 / 2.0);
-        let cx = u.round().clamp(half, frame.width as f64 - half);
-        let cy = v.round().clamp(half, frame.height as f64 - half);
-        let spec = CropSpec::centred(cx, cy, self.cfg.crop_px).zoomed(scale);
-        let sample = Sample {
-            name: String::new(),
-            width: frame.width,
-            height: frame.height,
-            rgb: frame.rgb.clone(),
-            depth_m: frame.depth_m.clone(),
-            pos: Vec::new(),
-            neg: Vec::new(),
-        };
-        let kind = self.model.config.input;
-        let x = Tensor::from_vec(
-            input(&sample, &spec, kind),
-            (1, kind.channels(), spec.size, spec.size),
-            &self.device,
-        )
-        .map_err(ModelError::from)?;
-        let preprocessing = p.elapsed().as_secs_f64() * 1e3;
-
-        let d = Instant::now();
-        let maps = self.model.predict(&x)?;
-        let set = map_set(&maps, 0).map_err(ModelError::from)?;
-        let view = RgbdView {
-            width: frame.width,
-            height: frame.height,
-            rgb: &frame.rgb,
-            depth_m: &frame.depth_m,
-            intrinsics: &k,
-        };
-        let fc = &self.cfg.fusion;
-        let plane = support_plane(&view, fc.plane_tolerance_m, 7).ok_or(FusionError::NoPlane)?;
-        // The surface within three standard deviations of the gaze; where nothing stands
-        // off the table there (the gaze on a knife's flat blade, or just beside a thin
-        // object), within twice that.
-        let radius = (3.0 * sigma_px).max(12.0);
-        let region = match surface_region(&view, &plane, &gaze, radius, fc) {
-            Err(FusionError::NoSurface { .. }) => {
-                surface_region(&view, &plane, &gaze, 2.0 * radius, fc)?
+        if self.cfg.second_view
+            && matches!(
+                found,
+                Err(PipelineError::Fusion(FusionError::NoGrasp { .. }))
+            )
+        {
+            for turn in [FRAC_PI_2, -FRAC_PI_2] {
+                match self.grasp_view(
+                    rig,
+                    &point,
+                    hit,
+                    &base_from_camera,
+                    turn,
+                    &mut times,
+                    log,
+                    observer,
+                ) {
+                    Err(PipelineError::Motion(_)) => continue,
+                    r @ Err(PipelineError::Fusion(FusionError::NoGrasp { .. })) => found = r,
+                    r => {
+                        found = r;
+                        break;
+                    }
+                }
             }
-            r => r?,
-        };
-        let Choice {
-            rect,
-            quality,
-            angle_confidence,
-            angle_source,
-            ..
-        } = choose(
-            &set,
-            &spec,
-            &region,
-            &|i| not_table(&view, &plane, fc, i),
-            &view,
-            &gaze,
-            fc,
-        )?;
-        let grasp = grasp_in_base(&rect, &view, &plane, &base_from_camera)?;
-        let detection = d.elapsed().as_secs_f64() * 1e3;
-        observer.maps(&set, &spec, &gaze);
-        observer.grasp(&rect, &grasp);
-        log.rect = Some([rect.x, rect.y, rect.angle_rad, rect.width_px, rect.jaw_px]);
-        log.quality = Some(quality);
-        log.angle_source = Some(angle_source);
-        log.angle_confidence = Some(angle_confidence);
-        log.grasp = Some(grasp);
+        }
+        let grasp = found?;
         let gaze_estimation = eye_ms + intersect_ms;
-        let image_acquisition = eye_acq_ms + rgbd_ms;
+        let image_acquisition = eye_acq_ms + times.image_acquisition;
         log.latency = Latency {
             image_acquisition,
-            preprocessing,
             gaze_estimation,
-            grasp_detection: detection,
-            total: image_acquisition + preprocessing + gaze_estimation + detection,
+            total: image_acquisition
+                + times.preprocessing
+                + gaze_estimation
+                + times.grasp_detection,
+            ..times
         };
 
         // Execute: fingertips a pad's length below the top, but clear of the table. An opening
@@ -694,6 +652,139 @@ impl<'m> Pipeline<'m> {
             table_z_base: grasp.table_z_base,
             overview: cloud,
         })
+    }
+
+    /// The grasp view: the hand camera `close_height_m` above the gaze point, looking
+    /// straight down, its image turned `turn_rad` about the optical axis from the way
+    /// `from`'s points; the network on the crop around the gaze, fused with the attention
+    /// on the gazed surface; the grasp in the base. Adds its stages' times to `times`.
+    #[allow(clippy::too_many_arguments)]
+    fn grasp_view<R: ArmDriver + Sensors>(
+        &self,
+        rig: &mut R,
+        point: &Point3<f64>,
+        (dist, sigma_rad): (f64, f64),
+        from: &Pose,
+        turn_rad: f64,
+        times: &mut Latency,
+        log: &mut PickLog,
+        observer: &mut dyn PickObserver,
+    ) -> Result<GraspInBase, PipelineError> {
+        // Look at it from above.
+        let mut close = down_camera(
+            &(point + Vector3::new(0.0, 0.0, self.cfg.close_height_m)),
+            from,
+        );
+        close.rotation *= UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_rad);
+        self.move_camera(rig, &close)?;
+        let a = Instant::now();
+        let frame = rig.rgbd()?;
+        times.image_acquisition += a.elapsed().as_secs_f64() * 1e3;
+        log.views += 1;
+        let base_from_camera = self.base_from_camera(rig)?;
+        observer.rgbd("grasp", &frame, &base_from_camera);
+        let k = frame.intrinsics;
+        let pc = base_from_camera.inverse() * point;
+        let (u, v) = k.project(&pc).ok_or(PipelineError::GazeOffView)?;
+        if u < 0.0 || v < 0.0 || u >= frame.width as f64 || v >= frame.height as f64 {
+            return Err(PipelineError::GazeOffView);
+        }
+        let sigma_px = k.fx * dist * sigma_rad / pc.z.max(0.05);
+        let gaze = GazeInImage { u, v, sigma_px };
+        log.gaze_px = Some([u, v, sigma_px]);
+
+        // The network's input: a crop around the gaze, inside the image.
+        let p = Instant::now();
+        // Its half side in image pixels, at the zoom the model was trained at.
+        let scale = self.model.config.input_scale;
+        let half = (self.cfg.crop_px as f64 / 2.0 / scale)
+            .min(frame.width as f64 / 2.0)
+            .min(frame.height as f64 / 2.0);
+        let cx = u.round().clamp(half, frame.width as f64 - half);
+        let cy = v.round().clamp(half, frame.height as f64 - half);
+        let spec = CropSpec::centred(cx, cy, self.cfg.crop_px).zoomed(scale);
+        let sample = Sample {
+            name: String::new(),
+            width: frame.width,
+            height: frame.height,
+            rgb: frame.rgb.clone(),
+            depth_m: frame.depth_m.clone(),
+            pos: Vec::new(),
+            neg: Vec::new(),
+        };
+        let kind = self.model.config.input;
+        let x = Tensor::from_vec(
+            input(&sample, &spec, kind),
+            (1, kind.channels(), spec.size, spec.size),
+            &self.device,
+        )
+        .map_err(ModelError::from)?;
+        times.preprocessing += p.elapsed().as_secs_f64() * 1e3;
+
+        let d = Instant::now();
+        let chosen = self.fuse(&x, &frame, &spec, &gaze, &base_from_camera, log);
+        times.grasp_detection += d.elapsed().as_secs_f64() * 1e3;
+        let (rect, grasp, set) = chosen?;
+        observer.maps(&set, &spec, &gaze);
+        observer.grasp(&rect, &grasp);
+        Ok(grasp)
+    }
+
+    /// The network's maps for `x` (the crop `spec` of `frame`), fused with the gaze on the
+    /// gazed surface: the chosen rectangle, the grasp in the base, and the maps.
+    fn fuse(
+        &self,
+        x: &Tensor,
+        frame: &RgbdFrame,
+        spec: &CropSpec,
+        gaze: &GazeInImage,
+        base_from_camera: &Pose,
+        log: &mut PickLog,
+    ) -> Result<(GraspRect, GraspInBase, MapSet), PipelineError> {
+        let k = frame.intrinsics;
+        let maps = self.model.predict(x)?;
+        let set = map_set(&maps, 0).map_err(ModelError::from)?;
+        let view = RgbdView {
+            width: frame.width,
+            height: frame.height,
+            rgb: &frame.rgb,
+            depth_m: &frame.depth_m,
+            intrinsics: &k,
+        };
+        let fc = &self.cfg.fusion;
+        let plane = support_plane(&view, fc.plane_tolerance_m, 7).ok_or(FusionError::NoPlane)?;
+        // The surface within three standard deviations of the gaze; where nothing stands
+        // off the table there (the gaze on a knife's flat blade, or just beside a thin
+        // object), within twice that.
+        let radius = (3.0 * gaze.sigma_px).max(12.0);
+        let region = match surface_region(&view, &plane, gaze, radius, fc) {
+            Err(FusionError::NoSurface { .. }) => {
+                surface_region(&view, &plane, gaze, 2.0 * radius, fc)?
+            }
+            r => r?,
+        };
+        let Choice {
+            rect,
+            quality,
+            angle_confidence,
+            angle_source,
+            ..
+        } = choose(
+            &set,
+            spec,
+            &region,
+            &|i| not_table(&view, &plane, fc, i),
+            &view,
+            gaze,
+            fc,
+        )?;
+        let grasp = grasp_in_base(&rect, &view, &plane, base_from_camera)?;
+        log.rect = Some([rect.x, rect.y, rect.angle_rad, rect.width_px, rect.jaw_px]);
+        log.quality = Some(quality);
+        log.angle_source = Some(angle_source);
+        log.angle_confidence = Some(angle_confidence);
+        log.grasp = Some(grasp);
+        Ok((rect, grasp, set))
     }
 
     /// Pick-and-place's second step: the user looks where the held object should go

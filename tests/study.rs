@@ -1,7 +1,8 @@
 //! The gaze-guided study end to end through the command line: the reduced regression
 //! study of `headless/regression.toml` meets its bounds; two shards merged equal the
 //! unsharded trials; a rerun resumes (also after a torn row); pick and place puts the
-//! object where the user looks next; bad input fails before any trial runs.
+//! object where the user looks next; a grasp view without a grasp is taken again turned;
+//! bad input fails before any trial runs.
 
 mod common;
 use common::gazegrasp;
@@ -196,6 +197,43 @@ fn pick_and_place_puts_the_object_where_the_user_looks_next() {
     let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
     assert!(md.contains("Pick and place"), "{md}");
     assert!(report.per_object[0].placed == Some(placed));
+}
+
+#[test]
+fn a_grasp_view_without_a_grasp_is_taken_again_turned() {
+    // Knife trial 35 of the full study (`--trials 15 --seed 1`; shard 5 of 15 of the
+    // knife's trials is that one): the first grasp view's best quality on the gazed knife
+    // is 0.01, below the 0.1 threshold, the view turned a quarter turn 0.08, and the view
+    // turned the other way finds a grasp.
+    let out = tmp("second-view");
+    let args = [
+        "study",
+        "--scene",
+        "scenes/paper-table1.toml",
+        "--objects",
+        "knife",
+        "--trials",
+        "15",
+        "--seed",
+        "1",
+        "--shard-index",
+        "5",
+        "--shard-count",
+        "15",
+        "--latency-configs",
+        "",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ];
+    let (code, _, err) = gazegrasp(&args);
+    assert_eq!(code, 0, "{err}");
+    let rows = read_rows(&out.join("results.jsonl")).expect("rows");
+    assert_eq!(rows.len(), 1, "{rows:?}");
+    let r = &rows[0];
+    assert_eq!(r.trial, 35);
+    assert!(r.log.views >= 2, "one grasp view: {r:?}");
+    assert!(r.detected, "{r:?}");
+    assert_eq!(r.failure, None, "{r:?}");
 }
 
 fn rejects(args: &[&str], needles: &[&str]) {
