@@ -48,6 +48,11 @@ pub struct FusionConfig {
     pub shape_clearance_m: f64,
     /// The gripper's largest opening (metres): a shape opening is capped there.
     pub max_opening_m: f64,
+    /// Half the width of a finger pad across the closing direction (metres; the Panda's
+    /// is 8 mm): a shape grasp's opening spans what the pads meet over that strip, and
+    /// where that is wider than the stroke less 2.5 mm a side, the nearest closing line
+    /// through the same point that fits is taken.
+    pub pad_half_width_m: f64,
 }
 
 impl Default for FusionConfig {
@@ -62,6 +67,7 @@ impl Default for FusionConfig {
             shape_radius_px: 90.0,
             shape_clearance_m: 0.01,
             max_opening_m: 0.08,
+            pad_half_width_m: 0.008,
         }
     }
 }
@@ -306,6 +312,24 @@ pub struct Choice {
     pub angle_source: AngleSource,
 }
 
+/// Whether the pixel `t` pixels along `angle` from `origin` is inside the image and
+/// `inside_px`.
+fn on_line(
+    inside_px: &dyn Fn(usize) -> bool,
+    (width, height): (usize, usize),
+    origin: (f64, f64),
+    angle: f64,
+    t: f64,
+) -> bool {
+    let (dy, dx) = angle.sin_cos();
+    let (x, y) = ((origin.0 + t * dx).round(), (origin.1 + t * dy).round());
+    x >= 0.0
+        && y >= 0.0
+        && (x as usize) < width
+        && (y as usize) < height
+        && inside_px(y as usize * width + x as usize)
+}
+
 /// The span of the pixels `inside` says belong to a region along the line through
 /// `(u, v)` in direction `angle`: the offsets
 /// (pixels, signed along the direction) of its first and last pixels, walking out up to
@@ -320,15 +344,7 @@ pub fn span_along(
     max_px: f64,
     gap_px: f64,
 ) -> Option<(f64, f64)> {
-    let (dy, dx) = angle.sin_cos();
-    let inside = |t: f64| {
-        let (x, y) = ((u + t * dx).round(), (v + t * dy).round());
-        x >= 0.0
-            && y >= 0.0
-            && (x as usize) < width
-            && (y as usize) < height
-            && inside_px(y as usize * width + x as usize)
-    };
+    let inside = |t: f64| on_line(&inside_px, (width, height), (u, v), angle, t);
     let step = 0.5;
     // Start from the region pixel nearest the centre on the line.
     let start = (0..=(2.0 * gap_px / step) as usize)
@@ -351,6 +367,97 @@ pub fn span_along(
         last
     };
     Some((walk(-1.0), walk(1.0)))
+}
+
+/// The least room a shape grasp's open fingers leave on each side of the chord (metres).
+pub const FIT_MARGIN_M: f64 = 0.0025;
+
+/// What a finger pad of half width `half_px` closing along `angle` through `centre` would
+/// meet of the silhouette: on each line of the strip across the closing line (a pixel
+/// apart), the run of silhouette pixels (holes of up to `gap_px` bridged, at most `max_px`
+/// out) that overlaps the centre line's chord `[lo, hi]`, joined over the strip. A flat
+/// pad meets an object's outermost points within its width, not the chord's ends (the
+/// lobe of a scissors' handle beside the notch the chord ends in).
+#[allow(clippy::too_many_arguments)]
+pub fn strip_span(
+    silhouette: &dyn Fn(usize) -> bool,
+    (width, height): (usize, usize),
+    centre: (f64, f64),
+    angle: f64,
+    (lo, hi): (f64, f64),
+    max_px: f64,
+    half_px: f64,
+    gap_px: f64,
+) -> (f64, f64) {
+    let (s, c) = angle.sin_cos();
+    let step = 0.5;
+    let n = (max_px / step).ceil() as isize;
+    let (mut out_lo, mut out_hi) = (lo, hi);
+    let k = half_px.floor() as isize;
+    for o in -k..=k {
+        let origin = (centre.0 - o as f64 * s, centre.1 + o as f64 * c);
+        let inside = |t: f64| on_line(silhouette, (width, height), origin, angle, t);
+        // Runs of inside samples, gaps up to `gap_px` bridged.
+        let mut run: Option<(f64, f64)> = None;
+        let mut close = |r: (f64, f64)| {
+            if r.1 >= lo && r.0 <= hi {
+                out_lo = out_lo.min(r.0);
+                out_hi = out_hi.max(r.1);
+            }
+        };
+        for i in -n..=n {
+            let t = i as f64 * step;
+            if !inside(t) {
+                continue;
+            }
+            run = match run {
+                Some((a, b)) if t - b <= gap_px + step => Some((a, t)),
+                Some(r) => {
+                    close(r);
+                    Some((t, t))
+                }
+                None => Some((t, t)),
+            };
+        }
+        if let Some(r) = run {
+            close(r);
+        }
+    }
+    (out_lo, out_hi)
+}
+
+/// The closing line of a shape grasp through `centre`: the narrow `axis` where what a
+/// finger pad of half width `half_px` meets along it ([`strip_span`] of the silhouette's
+/// chord, walked up to `max_px` each way) is at most `fit_px` long; otherwise the nearest
+/// line through `centre` where it is (5 degree steps, either side, up to a quarter turn);
+/// where none is, the axis. Returns the angle and the extent's ends along it.
+pub fn closing_line(
+    silhouette: &dyn Fn(usize) -> bool,
+    (width, height): (usize, usize),
+    centre: (f64, f64),
+    axis: f64,
+    (max_px, fit_px, half_px): (f64, f64, f64),
+) -> Option<(f64, f64, f64)> {
+    let extent = |angle: f64| {
+        let chord = span_along(silhouette, width, height, centre, angle, max_px, 3.0)?;
+        let dims = (width, height);
+        Some(strip_span(
+            silhouette, dims, centre, angle, chord, max_px, half_px, 3.0,
+        ))
+    };
+    let fits = |(lo, hi): (f64, f64)| hi - lo + 1.0 <= fit_px;
+    let first = extent(axis)?;
+    if fits(first) {
+        return Some((axis, first.0, first.1));
+    }
+    (1..=18)
+        .flat_map(|k| {
+            let d = (5 * k) as f64;
+            [d, -d]
+        })
+        .map(|d| crate::grasp::rect::wrap_half_turn(axis + d.to_radians()))
+        .find_map(|a| extent(a).filter(|&e| fits(e)).map(|(lo, hi)| (a, lo, hi)))
+        .or(Some((axis, first.0, first.1)))
 }
 
 /// The narrow axis of the region's pixels within `radius_px` of `(u, v)`: its direction
@@ -471,7 +578,7 @@ pub fn choose(
             rect.y,
             cfg.shape_radius_px,
         );
-        if let Some((angle, _)) = axis {
+        if let Some((axis, _)) = axis {
             // Metres to pixels at the surface's depth under the grasp.
             let (ui, vi) = (rect.x.round() as usize, rect.y.round() as usize);
             let d = view.depth_m[vi.min(view.height - 1) * view.width + ui.min(view.width - 1)];
@@ -482,16 +589,19 @@ pub fn choose(
                 view.intrinsics.fx / 0.4
             };
             let max_px = cfg.max_opening_m * px_per_m;
-            let span = span_along(
+            let line = closing_line(
                 silhouette,
-                view.width,
-                view.height,
+                (view.width, view.height),
                 (rect.x, rect.y),
-                angle,
-                max_px,
-                3.0,
+                axis,
+                // The fingers need room around the chord: 2.5 mm a side at least.
+                (
+                    max_px,
+                    max_px - 2.0 * FIT_MARGIN_M * px_per_m,
+                    cfg.pad_half_width_m * px_per_m,
+                ),
             );
-            if let Some((lo, hi)) = span {
+            if let Some((angle, lo, hi)) = line {
                 // Centre the fingers on the object's chord along the closing line (its
                 // silhouette: a rounded body is wider below its top surface), and open
                 // to its length plus clearance, within the gripper's stroke.
@@ -891,5 +1001,73 @@ mod tests {
         assert!((0.058..0.064).contains(&opening), "{opening}");
         // Centred on the whole box, not on the part with depth.
         assert!((c.rect.y - k.cy).abs() < 3.0, "{} vs {}", c.rect.y, k.cy);
+    }
+
+    /// A mask `w` x `h` from a predicate on pixel centres.
+    fn mask(w: usize, h: usize, inside: impl Fn(f64, f64) -> bool) -> Vec<bool> {
+        (0..w * h)
+            .map(|i| inside((i % w) as f64, (i / w) as f64))
+            .collect()
+    }
+
+    #[test]
+    fn a_pad_meets_the_lobe_beside_the_chord() {
+        let (w, h) = (300, 200);
+        // A bar x 100..140 across y 45..55, a lobe below it reaching left to x = 80 at
+        // y 54..70 (in the pad's strip, not on the centre line), and a separate block at
+        // x 160..170 on the line.
+        let m = mask(w, h, |x, y| {
+            ((100.0..=140.0).contains(&x) && (45.0..=55.0).contains(&y))
+                || ((80.0..=140.0).contains(&x) && (54.0..=70.0).contains(&y))
+                || ((160.0..=170.0).contains(&x) && (45.0..=55.0).contains(&y))
+        });
+        let sil = |i: usize| m[i];
+        let centre = (120.0, 50.0);
+        let chord = span_along(sil, w, h, centre, 0.0, 100.0, 3.0).unwrap();
+        assert!(
+            (chord.0 + 20.0).abs() <= 0.5 && (chord.1 - 20.0).abs() <= 0.5,
+            "{chord:?}"
+        );
+        let strip = strip_span(&sil, (w, h), centre, 0.0, chord, 100.0, 8.0, 3.0);
+        // The lobe widens it to x = 80; the separate block does not join it.
+        assert!((strip.0 + 40.0).abs() <= 0.5, "{strip:?}");
+        assert!((strip.1 - 20.0).abs() <= 0.5, "{strip:?}");
+        // A narrow strip that misses the lobe is the chord.
+        let thin = strip_span(&sil, (w, h), centre, 0.0, chord, 100.0, 3.0, 3.0);
+        assert_eq!(thin, chord);
+    }
+
+    #[test]
+    fn a_closing_line_too_long_for_the_stroke_is_turned_until_it_fits() {
+        let (w, h) = (300, 300);
+        // A bar 200 px long along x and 20 px across: its narrow axis is the image y.
+        let m = mask(w, h, |x, y| {
+            (x - 150.0).abs() <= 100.0 && (y - 150.0).abs() <= 10.0
+        });
+        let sil = |i: usize| m[i];
+        let narrow = std::f64::consts::FRAC_PI_2;
+        let limits = (100.0, 60.0, 4.0);
+        // Along the narrow axis: kept, the extent the bar's width.
+        let (a, lo, hi) = closing_line(&sil, (w, h), (150.0, 150.0), narrow, limits).unwrap();
+        assert!(
+            crate::grasp::rect::angle_between_lines(a, narrow) < 1e-9,
+            "{a}"
+        );
+        assert!((hi - lo - 20.0).abs() <= 1.0, "{lo} {hi}");
+        // Along the bar the extent is 200 px, more than the 60 px fit: it turns to the
+        // nearest line that fits (at 20 degrees to the bar, 20 / sin 20 = 58 px; the
+        // pad's strip adds 4 / tan(a) each side, so a step or two more).
+        let (a, lo, hi) = closing_line(&sil, (w, h), (150.0, 150.0), 0.0, limits).unwrap();
+        assert!(hi - lo + 1.0 <= 60.0, "{lo} {hi}");
+        let off_bar = crate::grasp::rect::angle_between_lines(a, 0.0).to_degrees();
+        assert!((20.0..=35.0).contains(&off_bar), "{off_bar}");
+        // Nothing fits (a fit narrower than the bar): the axis, with its extent.
+        let (a, lo, hi) =
+            closing_line(&sil, (w, h), (150.0, 150.0), narrow, (100.0, 10.0, 4.0)).unwrap();
+        assert!(
+            crate::grasp::rect::angle_between_lines(a, narrow) < 1e-9,
+            "{a}"
+        );
+        assert!((hi - lo - 20.0).abs() <= 1.0, "{lo} {hi}");
     }
 }
