@@ -602,9 +602,9 @@ pub fn choose(
                 ),
             );
             if let Some((angle, lo, hi)) = line {
-                // Centre the fingers on the object's chord along the closing line (its
-                // silhouette: a rounded body is wider below its top surface), and open
-                // to its length plus clearance, within the gripper's stroke.
+                // Centre the fingers on what the pads meet of the object along the closing
+                // line (its silhouette: a rounded body is wider below its top surface), and
+                // open to that plus clearance, within the gripper's stroke.
                 let mid = 0.5 * (lo + hi);
                 let (sy, sx) = angle.sin_cos();
                 let chord = hi - lo + 1.0;
