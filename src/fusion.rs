@@ -214,23 +214,56 @@ pub fn surface_region(
     };
     let (gu, gv) = (gaze.u.round() as isize, gaze.v.round() as isize);
     let r = radius_px.ceil() as isize;
-    let mut seed: Option<(f64, usize)> = None;
+    // Seeds nearest the gaze first (ties in scan order).
+    let mut near: Vec<(isize, usize)> = Vec::new();
     for dv in -r..=r {
         for du in -r..=r {
             let (u, v) = (gu + du, gv + dv);
-            let d2 = (du * du + dv * dv) as f64;
-            if u < 0 || v < 0 || u >= w as isize || v >= h as isize || d2 > radius_px * radius_px {
+            let d2 = du * du + dv * dv;
+            if u < 0
+                || v < 0
+                || u >= w as isize
+                || v >= h as isize
+                || d2 as f64 > radius_px * radius_px
+            {
                 continue;
             }
-            let i = v as usize * w + u as usize;
-            if seed.as_ref().is_none_or(|s| d2 < s.0) && seed_ok(i) {
-                seed = Some((d2, i));
-            }
+            near.push((d2, v as usize * w + u as usize));
         }
     }
-    let Some((_, seed)) = seed else {
-        return Err(FusionError::NoSurface { radius_px });
-    };
+    near.sort_by_key(|&(d2, _)| d2);
+    // A region of fewer pixels than a surface has (a few noisy pixels of a 2.5 mm knife
+    // blade that is otherwise within the table's tolerance) is passed over for the next
+    // seed.
+    let mut passed = vec![false; w * h];
+    for &(_, seed) in &near {
+        if passed[seed] || !seed_ok(seed) {
+            continue;
+        }
+        let mask = grow(view, seed, &off_plane, cfg);
+        let n = mask.iter().filter(|&&m| m).count();
+        if n >= MIN_SURFACE_PX {
+            return Ok(mask);
+        }
+        for (p, m) in passed.iter_mut().zip(&mask) {
+            *p |= *m;
+        }
+    }
+    Err(FusionError::NoSurface { radius_px })
+}
+
+/// A surface has at least this many pixels (as many as its narrow axis needs).
+pub const MIN_SURFACE_PX: usize = 20;
+
+/// The pixels connected to `seed` through continuous depth (and colour where depth alone
+/// cannot tell) that `off_plane` keeps.
+fn grow(
+    view: &RgbdView,
+    seed: usize,
+    off_plane: &dyn Fn(usize) -> bool,
+    cfg: &FusionConfig,
+) -> Vec<bool> {
+    let (w, h) = (view.width, view.height);
     let mut mask = vec![false; w * h];
     let mut stack = vec![seed];
     mask[seed] = true;
@@ -270,7 +303,7 @@ pub fn surface_region(
             visit(i + w);
         }
     }
-    Ok(mask)
+    mask
 }
 
 /// Whether pixel `i` is not the table: off the support plane, or without depth (the steep
@@ -492,7 +525,7 @@ pub fn narrow_axis(
             }
         }
     }
-    if n < 20.0 {
+    if n < MIN_SURFACE_PX as f64 {
         return None;
     }
     let (mu, mv) = (su / n, sv / n);
@@ -1069,5 +1102,36 @@ mod tests {
             "{a}"
         );
         assert!((hi - lo - 20.0).abs() <= 1.0, "{lo} {hi}");
+    }
+
+    #[test]
+    fn a_few_noisy_pixels_are_passed_over_for_the_surface_beyond() {
+        let (k, mut depth, rgb) = scene();
+        let w = k.width as usize;
+        // A 3x3 patch standing 2 cm off the table 80 px left of the box's centre (the
+        // box's edge is 41 px left of it): a seed, but no surface.
+        let (bu, bv) = (k.cx as usize - 80, k.cy as usize);
+        for v in bv - 1..=bv + 1 {
+            for u in bu - 1..=bu + 1 {
+                depth[v * w + u] = 0.48;
+            }
+        }
+        let view = view(&k, &depth, &rgb);
+        let cfg = FusionConfig::default();
+        let plane = support_plane(&view, cfg.plane_tolerance_m, 1).unwrap();
+        let gaze = GazeInImage {
+            u: bu as f64,
+            v: bv as f64,
+            sigma_px: 10.0,
+        };
+        // Within reach of the box: the box, not the patch.
+        let region = surface_region(&view, &plane, &gaze, 60.0, &cfg).unwrap();
+        assert!(!region[bv * w + bu]);
+        assert!(region[k.cy as usize * w + k.cx as usize]);
+        // Only the patch within reach: no surface.
+        assert!(matches!(
+            surface_region(&view, &plane, &gaze, 20.0, &cfg),
+            Err(FusionError::NoSurface { .. })
+        ));
     }
 }

@@ -201,23 +201,23 @@ fn pick_and_place_puts_the_object_where_the_user_looks_next() {
 
 #[test]
 fn a_grasp_view_without_a_grasp_is_taken_again_turned() {
-    // Knife trial 35 of the full study (`--trials 15 --seed 1`; shard 5 of 15 of the
-    // knife's trials is that one): the first grasp view's best quality on the gazed knife
-    // is 0.01, below the 0.1 threshold, the view turned a quarter turn 0.08, and the view
-    // turned the other way finds a grasp.
+    // Screwdriver trial 53 of the full study (`--trials 15 --seed 1`; shard 8 of 15 of the
+    // screwdriver's trials is that one): the first grasp view's best quality on the gazed
+    // screwdriver is 0.06, below the 0.1 threshold, and the view turned a quarter turn
+    // finds one of 0.10.
     let out = tmp("second-view");
     let args = [
         "study",
         "--scene",
         "scenes/paper-table1.toml",
         "--objects",
-        "knife",
+        "screwdriver",
         "--trials",
         "15",
         "--seed",
         "1",
         "--shard-index",
-        "5",
+        "8",
         "--shard-count",
         "15",
         "--latency-configs",
@@ -230,7 +230,7 @@ fn a_grasp_view_without_a_grasp_is_taken_again_turned() {
     let rows = read_rows(&out.join("results.jsonl")).expect("rows");
     assert_eq!(rows.len(), 1, "{rows:?}");
     let r = &rows[0];
-    assert_eq!(r.trial, 35);
+    assert_eq!(r.trial, 53);
     assert!(r.log.views >= 2, "one grasp view: {r:?}");
     assert!(r.detected, "{r:?}");
     assert_eq!(r.failure, None, "{r:?}");
