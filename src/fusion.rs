@@ -1081,11 +1081,9 @@ mod tests {
         let narrow = std::f64::consts::FRAC_PI_2;
         let limits = (100.0, 60.0, 4.0);
         // Along the narrow axis: kept, the extent the bar's width.
+        let on_axis = |a: f64| crate::grasp::rect::angle_between_lines(a, narrow) < 1e-9;
         let (a, lo, hi) = closing_line(&sil, (w, h), (150.0, 150.0), narrow, limits).unwrap();
-        assert!(
-            crate::grasp::rect::angle_between_lines(a, narrow) < 1e-9,
-            "{a}"
-        );
+        assert!(on_axis(a), "{a}");
         assert!((hi - lo - 20.0).abs() <= 1.0, "{lo} {hi}");
         // Along the bar the extent is 200 px, more than the 60 px fit: it turns to the
         // nearest line that fits (at 20 degrees to the bar, 20 / sin 20 = 58 px; the
@@ -1097,10 +1095,7 @@ mod tests {
         // Nothing fits (a fit narrower than the bar): the axis, with its extent.
         let (a, lo, hi) =
             closing_line(&sil, (w, h), (150.0, 150.0), narrow, (100.0, 10.0, 4.0)).unwrap();
-        assert!(
-            crate::grasp::rect::angle_between_lines(a, narrow) < 1e-9,
-            "{a}"
-        );
+        assert!(on_axis(a), "{a}");
         assert!((hi - lo - 20.0).abs() <= 1.0, "{lo} {hi}");
     }
 

@@ -566,41 +566,31 @@ impl<'m> Pipeline<'m> {
         // gazed surface, look again with the camera turned a quarter turn (either way,
         // whichever the wrist can take): the network is not invariant to the turn.
         let mut times = Latency::default();
-        let hit = (dist, ray.sigma_rad);
-        let mut found = self.grasp_view(
-            rig,
-            &point,
-            hit,
-            &base_from_camera,
-            0.0,
-            &mut times,
-            log,
-            observer,
-        );
-        if self.cfg.second_view
-            && matches!(
-                found,
-                Err(PipelineError::Fusion(FusionError::NoGrasp { .. }))
+        let mut look = |turn: f64, times: &mut Latency, log: &mut PickLog| {
+            let hit = (dist, ray.sigma_rad);
+            self.grasp_view(
+                rig,
+                &point,
+                hit,
+                &base_from_camera,
+                turn,
+                times,
+                log,
+                observer,
             )
-        {
-            for turn in [FRAC_PI_2, -FRAC_PI_2] {
-                match self.grasp_view(
-                    rig,
-                    &point,
-                    hit,
-                    &base_from_camera,
-                    turn,
-                    &mut times,
-                    log,
-                    observer,
-                ) {
-                    Err(PipelineError::Motion(_)) => continue,
-                    r @ Err(PipelineError::Fusion(FusionError::NoGrasp { .. })) => found = r,
-                    r => {
-                        found = r;
-                        break;
-                    }
-                }
+        };
+        let no_grasp = |r: &Result<GraspInBase, PipelineError>| {
+            matches!(r, Err(PipelineError::Fusion(FusionError::NoGrasp { .. })))
+        };
+        let mut found = look(0.0, &mut times, log);
+        for turn in [FRAC_PI_2, -FRAC_PI_2] {
+            if !self.cfg.second_view || !no_grasp(&found) {
+                break;
+            }
+            // A turn the wrist cannot take leaves the last view's answer.
+            match look(turn, &mut times, log) {
+                Err(PipelineError::Motion(_)) => {}
+                r => found = r,
             }
         }
         let grasp = found?;
