@@ -16,7 +16,7 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 
 use super::config::GraspFormerConfig;
-use super::nn::{gelu, linear_scaled, linear_with_bias, LayerNorm, Linear};
+use super::nn::{linear_scaled, linear_with_bias, LayerNorm, Linear};
 use super::swin::SwinBackbone;
 
 /// The maps the heads predict, each `(b, 1, H, W)`.
@@ -109,8 +109,8 @@ impl FusionPyramid {
             scaled.push(y.narrow(1, 0, h)?.narrow(2, 0, w)?);
         }
         let x = Tensor::cat(&scaled, 3)?;
-        let x = gelu(&self.fuse.forward_t(&x, train)?, train)?;
-        let x = gelu(&self.refine.forward_t(&x, train)?, train)?;
+        let x = self.fuse.forward_gelu(&x, train)?;
+        let x = self.refine.forward_gelu(&x, train)?;
         match &self.norm {
             Some(n) => n.forward_t(&x, train),
             None => Ok(x),
@@ -218,7 +218,7 @@ impl GraspFormer {
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<GraspMaps> {
         let features = self.backbone.forward_t(x, train)?;
         let y = self.pyramid.forward(&features, train)?;
-        let y = gelu(&self.head_hidden.forward_t(&y, train)?, train)?;
+        let y = self.head_hidden.forward_gelu(&y, train)?;
         let outs = self
             .heads
             .iter()

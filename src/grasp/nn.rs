@@ -72,24 +72,337 @@ pub struct Linear {
 
 impl Linear {
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        if let Some(y) = self.cpu_inference(x, train, false)? {
+            return Ok(y);
+        }
         let dims = x.dims().to_vec();
         let k = *dims.last().unwrap_or(&1);
         let rows = x.elem_count() / k.max(1);
         let y = x.reshape((rows, k))?.matmul(&self.weight.t()?)?;
         let y = match &self.bias {
-            // Training repeats the bias by a product (its backward is one too); inference
-            // broadcasts it, a third fewer passes over the output (the compact forward's
-            // minimum went from 39 to 35 ms).
+            // Training repeats the bias by a product (its backward is one too).
             Some(b) if train => (y + repeat_rows(b, rows)?)?,
             Some(b) => y.broadcast_add(b)?,
             None => y,
         };
-        let mut out = dims;
+        y.reshape(self.out_dims(&dims)?)
+    }
+
+    /// The layer followed by [`gelu`]; on the CPU at inference, in one pass.
+    pub fn forward_gelu(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        match self.cpu_inference(x, train, true)? {
+            Some(y) => Ok(y),
+            None => gelu(&self.forward_t(x, train)?, train),
+        }
+    }
+
+    fn out_dims(&self, dims: &[usize]) -> Result<Vec<usize>> {
+        let mut out = dims.to_vec();
         if let Some(last) = out.last_mut() {
             *last = self.weight.dim(0)?;
         }
-        y.reshape(out)
+        Ok(out)
     }
+
+    /// Inference on the CPU in f32 as one operation ([`CpuLinear`]), `None` elsewhere.
+    fn cpu_inference(&self, x: &Tensor, train: bool, gelu: bool) -> Result<Option<Tensor>> {
+        if train || !x.device().is_cpu() || x.dtype() != candle_core::DType::F32 {
+            return Ok(None);
+        }
+        let dims = x.dims().to_vec();
+        let k = *dims.last().unwrap_or(&1);
+        let x2 = x.contiguous()?.reshape((x.elem_count() / k.max(1), k))?;
+        let op = CpuLinear { gelu };
+        let w = self.weight.contiguous()?;
+        let y = match &self.bias {
+            Some(b) => x2.apply_op3_no_bwd(&w, &b.contiguous()?, &op)?,
+            None => x2.apply_op2_no_bwd(&w, &op)?,
+        };
+        Ok(Some(y.reshape(self.out_dims(&dims)?)?))
+    }
+}
+
+/// `x W^T + b`, then GELU if asked, for inference on the CPU: the bias is written as the
+/// output's first value and the product added onto it, where candle zeroes the output,
+/// writes the product and adds the bias in a third pass (with GELU a fourth); the three
+/// were a fifth of the compact forward pass.
+#[derive(Debug, Clone, Copy)]
+struct CpuLinear {
+    gelu: bool,
+}
+
+/// The data of a contiguous f32 tensor.
+fn f32s<'a>(
+    (s, l): (&'a candle_core::CpuStorage, &candle_core::Layout),
+    what: &str,
+) -> Result<&'a [f32]> {
+    let candle_core::CpuStorage::F32(data) = s else {
+        candle_core::bail!("{what} must be f32");
+    };
+    let Some((start, end)) = l.contiguous_offsets() else {
+        candle_core::bail!("{what} must be contiguous");
+    };
+    Ok(&data[start..end])
+}
+
+impl CpuLinear {
+    fn run(
+        &self,
+        x: (&candle_core::CpuStorage, &candle_core::Layout),
+        w: (&candle_core::CpuStorage, &candle_core::Layout),
+        b: Option<(&candle_core::CpuStorage, &candle_core::Layout)>,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let (rows, k) = x.1.shape().dims2()?;
+        let (n, wk) = w.1.shape().dims2()?;
+        if wk != k {
+            candle_core::bail!("linear: input has {k} features, the weight takes {wk}");
+        }
+        let (xs, ws) = (f32s(x, "linear: input")?, f32s(w, "linear: weight")?);
+        let mut dst = match b {
+            Some(b) => {
+                let bs = f32s(b, "linear: bias")?;
+                if bs.len() != n {
+                    candle_core::bail!("linear: bias of {} for {n} outputs", bs.len());
+                }
+                let mut d = Vec::with_capacity(rows * n);
+                for _ in 0..rows {
+                    d.extend_from_slice(bs);
+                }
+                d
+            }
+            None => vec![0f32; rows * n],
+        };
+        let parallelism = match candle_core::utils::get_num_threads() {
+            t if t > 1 => gemm::Parallelism::Rayon(t),
+            _ => gemm::Parallelism::None,
+        };
+        // SAFETY: `dst` holds rows x n, row-major; `xs` rows x k, row-major; `ws` n x k
+        // row-major, read as its transpose (k x n: row stride 1, column stride k). All
+        // three slices are as long as those shapes say (checked above and by the layouts).
+        unsafe {
+            gemm::gemm(
+                rows,
+                n,
+                k,
+                dst.as_mut_ptr(),
+                1,
+                n as isize,
+                b.is_some(),
+                xs.as_ptr(),
+                1,
+                k as isize,
+                ws.as_ptr(),
+                k as isize,
+                1,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
+        if self.gelu {
+            gelu_in_place(&mut dst);
+        }
+        Ok((candle_core::CpuStorage::F32(dst), (rows, n).into()))
+    }
+}
+
+impl candle_core::CustomOp2 for CpuLinear {
+    fn name(&self) -> &'static str {
+        "cpu-linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        self.run((s1, l1), (s2, l2), None)
+    }
+}
+
+impl candle_core::CustomOp3 for CpuLinear {
+    fn name(&self) -> &'static str {
+        "cpu-linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+        s3: &candle_core::CpuStorage,
+        l3: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        self.run((s1, l1), (s2, l2), Some((s3, l3)))
+    }
+}
+
+/// Window attention for inference on the CPU in f32, in one operation: `qkv` is
+/// `(windows, n, 3 * c)` as the qkv layer gives it (q, k, v, each `heads` x `c / heads`),
+/// `term` the bias and mask to add to the scaled scores, `(t, heads, n, n)` with window `w`
+/// taking `term[w % t]`. Returns `(windows, n, c)`, the heads side by side. Candle's
+/// composition of the same copies q, k and v out, scales q, adds the term, makes the
+/// softmax's output and transposes the result, each a pass over memory.
+pub fn window_attention_cpu(
+    qkv: &Tensor,
+    term: &Tensor,
+    heads: usize,
+    scale: f32,
+) -> Result<Tensor> {
+    qkv.contiguous()?
+        .apply_op2_no_bwd(&term.contiguous()?, &CpuWindowAttention { heads, scale })
+}
+
+#[derive(Debug, Clone, Copy)]
+struct CpuWindowAttention {
+    heads: usize,
+    scale: f32,
+}
+
+impl candle_core::CustomOp2 for CpuWindowAttention {
+    fn name(&self) -> &'static str {
+        "cpu-window-attention"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &candle_core::CpuStorage,
+        l1: &candle_core::Layout,
+        s2: &candle_core::CpuStorage,
+        l2: &candle_core::Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let (qkv, term) = (f32s((s1, l1), "qkv")?, f32s((s2, l2), "term")?);
+        let (windows, n, c3) = l1.shape().dims3()?;
+        let (t, heads, tn, tn2) = l2.shape().dims4()?;
+        let c = c3 / 3;
+        if c3 != 3 * c || heads != self.heads || !c.is_multiple_of(heads) || (tn, tn2) != (n, n) {
+            candle_core::bail!(
+                "window attention: qkv {:?} and term {:?} for {} heads",
+                l1.shape(),
+                l2.shape(),
+                self.heads
+            );
+        }
+        if t == 0 || !windows.is_multiple_of(t) {
+            candle_core::bail!("window attention: {windows} windows over {t} terms");
+        }
+        let hd = c / heads;
+        let mut out = vec![0f32; windows * n * c];
+        let mut scores = vec![0f32; n * n];
+        for w in 0..windows {
+            let x = &qkv[w * n * c3..(w + 1) * n * c3];
+            for h in 0..heads {
+                let tw = &term[((w % t) * heads + h) * n * n..][..n * n];
+                scores.copy_from_slice(tw);
+                let (q, k, v) = (h * hd, c + h * hd, 2 * c + h * hd);
+                // SAFETY: `scores` is n x n row-major. q and k are read at rows of stride
+                // 3c within this window's n x 3c block, hd columns from their offsets
+                // (q < k < v, each + hd <= 3c); the output is this window's n x c block
+                // at column h * hd, hd wide.
+                unsafe {
+                    // scores = term + scale q k^T
+                    gemm::gemm(
+                        n,
+                        n,
+                        hd,
+                        scores.as_mut_ptr(),
+                        1,
+                        n as isize,
+                        true,
+                        x.as_ptr().add(q),
+                        1,
+                        c3 as isize,
+                        x.as_ptr().add(k),
+                        c3 as isize,
+                        1,
+                        1.0,
+                        self.scale,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    );
+                }
+                scores.chunks_exact_mut(n).for_each(softmax_in_place);
+                unsafe {
+                    // out = softmax(scores) v
+                    gemm::gemm(
+                        n,
+                        hd,
+                        n,
+                        out.as_mut_ptr().add(w * n * c + h * hd),
+                        1,
+                        c as isize,
+                        false,
+                        scores.as_ptr(),
+                        1,
+                        n as isize,
+                        x.as_ptr().add(v),
+                        1,
+                        c3 as isize,
+                        0.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    );
+                }
+            }
+        }
+        Ok((candle_core::CpuStorage::F32(out), (windows, n, c).into()))
+    }
+}
+
+/// The softmax of one row, in place: in AVX2's lanes where the CPU has them.
+fn softmax_in_place(row: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        unsafe { softmax_in_place_avx2(row) };
+        return;
+    }
+    softmax_row(row);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn softmax_in_place_avx2(row: &mut [f32]) {
+    softmax_row(row);
+}
+
+/// Max and sum over eight partial lanes, so that the compiler can vectorise them.
+#[inline(always)]
+fn softmax_row(row: &mut [f32]) {
+    let mut m = [f32::NEG_INFINITY; 8];
+    let mut chunks = row.chunks_exact(8);
+    for ch in &mut chunks {
+        for (a, &b) in m.iter_mut().zip(ch) {
+            *a = if b > *a { b } else { *a };
+        }
+    }
+    let max = chunks
+        .remainder()
+        .iter()
+        .chain(&m)
+        .fold(f32::NEG_INFINITY, |a, &b| if b > a { b } else { a });
+    row.iter_mut().for_each(|v| *v = exp_nonpositive(*v - max));
+    let mut s = [0f32; 8];
+    let mut chunks = row.chunks_exact(8);
+    for ch in &mut chunks {
+        for (a, &b) in s.iter_mut().zip(ch) {
+            *a += b;
+        }
+    }
+    let sum: f32 = chunks.remainder().iter().chain(&s).sum();
+    let inv = 1.0 / sum;
+    row.iter_mut().for_each(|v| *v *= inv);
 }
 
 /// A linear layer with weights drawn from N(0, 0.02) as in Swin, and zero biases.
@@ -183,6 +496,24 @@ fn gelu_one(x: f32) -> f32 {
     0.5 * x * (1.0 + erf)
 }
 
+/// [`gelu_one`] over `v`, in AVX2's eight lanes where the CPU has them (the same operations,
+/// so the same values: there is no fused multiply-add in it); baseline x86-64 has four.
+fn gelu_in_place(v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        unsafe { gelu_in_place_avx2(v) };
+        return;
+    }
+    v.iter_mut().for_each(|x| *x = gelu_one(*x));
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn gelu_in_place_avx2(v: &mut [f32]) {
+    v.iter_mut().for_each(|x| *x = gelu_one(*x));
+}
+
 impl candle_core::CustomOp1 for FastGelu {
     fn name(&self) -> &'static str {
         "fast-gelu"
@@ -201,7 +532,8 @@ impl candle_core::CustomOp1 for FastGelu {
         };
         // One core: spread over threads it was slower, the second core being busy with
         // candle's own workers.
-        let out: Vec<f32> = data[start..end].iter().map(|&x| gelu_one(x)).collect();
+        let mut out = data[start..end].to_vec();
+        gelu_in_place(&mut out);
         Ok((candle_core::CpuStorage::F32(out), layout.shape().clone()))
     }
 }
@@ -226,6 +558,37 @@ mod tests {
         let s2 = softmax_last_dim(&x, false).unwrap();
         let d = (s1 - s2).unwrap().abs().unwrap().max_all().unwrap();
         assert!(d.to_scalar::<f32>().unwrap() < 1e-6);
+    }
+
+    /// The inference product (bias first, product onto it, GELU in place) is the
+    /// training path's function, with and without a bias, over leading dimensions.
+    #[test]
+    fn inference_linear_is_the_training_linear() {
+        let dev = Device::Cpu;
+        let mut vm = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
+        let x = Tensor::randn(0f32, 1.0, (3, 37, 24), &dev).unwrap();
+        for (name, bias) in [("with", true), ("without", false)] {
+            let l = linear(24, 40, bias, vb.pp(name)).unwrap();
+            if let Some(b) = &l.bias {
+                // Non-zero biases, so that their place in the output is tested.
+                let v = Tensor::randn(0f32, 1.0, 40, &dev).unwrap();
+                vm.set_one(format!("{name}.bias"), &v).unwrap();
+                assert_eq!(b.dims(), &[40]);
+            }
+            for gelu_too in [false, true] {
+                let (a, t) = if gelu_too {
+                    (l.forward_gelu(&x, false), l.forward_gelu(&x, true))
+                } else {
+                    (l.forward_t(&x, false), l.forward_t(&x, true))
+                };
+                let (a, t) = (a.unwrap(), t.unwrap());
+                assert_eq!(a.dims(), &[3, 37, 40]);
+                let d = (a - t).unwrap().abs().unwrap().max_all().unwrap();
+                let d = d.to_scalar::<f32>().unwrap();
+                assert!(d < 1e-5, "{name} bias, gelu {gelu_too}: {d}");
+            }
+        }
     }
 
     #[test]

@@ -12,7 +12,7 @@ use candle_core::{Device, Result, Tensor, D};
 use candle_nn::VarBuilder;
 
 use super::config::GraspFormerConfig;
-use super::nn::{gelu, linear, repeat_rows, softmax_last_dim, LayerNorm, Linear};
+use super::nn::{linear, repeat_rows, softmax_last_dim, window_attention_cpu, LayerNorm, Linear};
 
 /// Splits `(b, h, w, c)` into `(b * h/ws * w/ws, ws * ws, c)` windows, row-major.
 pub fn window_partition(x: &Tensor, ws: usize) -> Result<Tensor> {
@@ -129,6 +129,21 @@ impl WindowAttention {
         })
     }
 
+    /// The relative position bias of a `ws x ws` window (`n` tokens): `(heads, n, n)`.
+    fn bias(&self, ws: usize, n: usize, dev: &Device) -> Result<Tensor> {
+        // Stages smaller than the window index the same table with a smaller window.
+        let idx = if ws == self.table_ws {
+            self.index.clone()
+        } else {
+            Tensor::from_vec(relative_position_index(ws, self.table_ws), n * n, dev)?
+        };
+        self.bias_table
+            .index_select(&idx, 0)?
+            .reshape((n, n, self.num_heads))?
+            .permute((2, 0, 1))?
+            .contiguous()
+    }
+
     /// `x`: `(windows * b, n, c)`; `mask`: `(windows, n, n)` or none.
     pub fn forward_t(
         &self,
@@ -139,32 +154,24 @@ impl WindowAttention {
     ) -> Result<Tensor> {
         let (bw, n, c) = x.dims3()?;
         let hd = c / self.num_heads;
-        let qkv = self
-            .qkv
-            .forward_t(x, train)?
+        let qkv = self.qkv.forward_t(x, train)?;
+        let bias = self.bias(ws, n, x.device())?;
+        if !train && x.device().is_cpu() && x.dtype() == candle_core::DType::F32 {
+            // Bias and mask in one `(windows, heads, n, n)` term for every batch.
+            let term = match mask {
+                Some(mask) => bias.unsqueeze(0)?.broadcast_add(&mask.unsqueeze(1)?)?,
+                None => bias.unsqueeze(0)?,
+            };
+            let out = window_attention_cpu(&qkv, &term, self.num_heads, self.scale as f32)?;
+            return self.proj.forward_t(&out, train);
+        }
+        let qkv = qkv
             .reshape((bw, n, 3, self.num_heads, hd))?
             .permute((2, 0, 3, 1, 4))?;
         let q = (qkv.get(0)?.contiguous()? * self.scale)?;
         let k = qkv.get(1)?.contiguous()?;
         let v = qkv.get(2)?.contiguous()?;
         let mut attn = q.matmul(&k.t()?)?; // (bw, heads, n, n)
-
-        // Stages smaller than the window index the same table with a smaller window.
-        let idx = if ws == self.table_ws {
-            self.index.clone()
-        } else {
-            Tensor::from_vec(
-                relative_position_index(ws, self.table_ws),
-                n * n,
-                x.device(),
-            )?
-        };
-        let bias = self
-            .bias_table
-            .index_select(&idx, 0)?
-            .reshape((n, n, self.num_heads))?
-            .permute((2, 0, 1))?
-            .contiguous()?;
         if train {
             // The bias repeated over the windows by a matrix product (see `repeat_rows`).
             attn = (attn + repeat_rows(&bias, bw)?.reshape((bw, self.num_heads, n, n))?)?;
@@ -276,7 +283,7 @@ impl SwinBlock {
         let z = self.norm2.forward_t(&x, train)?;
         let z = self
             .fc2
-            .forward_t(&gelu(&self.fc1.forward_t(&z, train)?, train)?, train)?;
+            .forward_t(&self.fc1.forward_gelu(&z, train)?, train)?;
         debug_assert_eq!(z.dim(3)?, c);
         x + z
     }
@@ -476,6 +483,28 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// The CPU's one-operation attention is the composed (training) one, shifted with
+    /// its mask over two images and unshifted, with several heads.
+    #[test]
+    fn inference_attention_is_the_training_attention() {
+        let dev = Device::Cpu;
+        let vm = candle_nn::VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, candle_core::DType::F32, &dev);
+        let (ws, c, heads) = (4, 24, 3);
+        let attn = WindowAttention::new(c, heads, ws, vb).unwrap();
+        let mask = shifted_window_mask(8, 12, ws, 2, &dev).unwrap();
+        // Large inputs, so that the scores are far from equal (the weights are small).
+        let x = Tensor::randn(0f32, 30.0, (2 * 6, ws * ws, c), &dev).unwrap();
+        for m in [Some(&mask), None] {
+            let a = attn.forward_t(&x, ws, m, false).unwrap();
+            let b = attn.forward_t(&x, ws, m, true).unwrap();
+            assert_eq!(a.dims(), &[12, 16, c]);
+            let d = (a - b).unwrap().abs().unwrap().max_all().unwrap();
+            let d = d.to_scalar::<f32>().unwrap();
+            assert!(d < 1e-4, "mask {}: {d}", m.is_some());
         }
     }
 
