@@ -27,8 +27,7 @@ use crate::fusion::{
     choose, grasp_in_base, not_table, support_plane, surface_region, AngleSource, Choice,
     FusionConfig, FusionError, GazeInImage, GraspInBase, RgbdView,
 };
-use crate::grasp::crop::{input, CropSpec};
-use crate::grasp::data::Sample;
+use crate::grasp::crop::{input_from, CropSpec};
 use crate::grasp::decode::MapSet;
 use crate::grasp::evaluate::map_set;
 use crate::grasp::rect::GraspRect;
@@ -693,18 +692,15 @@ impl<'m> Pipeline<'m> {
         let cx = u.round().clamp(half, frame.width as f64 - half);
         let cy = v.round().clamp(half, frame.height as f64 - half);
         let spec = CropSpec::centred(cx, cy, self.cfg.crop_px).zoomed(scale);
-        let sample = Sample {
-            name: String::new(),
-            width: frame.width,
-            height: frame.height,
-            rgb: frame.rgb.clone(),
-            depth_m: frame.depth_m.clone(),
-            pos: Vec::new(),
-            neg: Vec::new(),
-        };
+        let image = (
+            frame.width,
+            frame.height,
+            &frame.rgb[..],
+            &frame.depth_m[..],
+        );
         let kind = self.model.config.input;
         let x = Tensor::from_vec(
-            input(&sample, &spec, kind),
+            input_from(image, &spec, kind),
             (1, kind.channels(), spec.size, spec.size),
             &self.device,
         )

@@ -787,10 +787,15 @@ fn arc_support(e: &Ellipse, pts: &[[f64; 2]], bins: usize) -> f64 {
 /// [`detect`] on each image (a frame's four near-eye images), spread over the CPU's cores:
 /// the images are independent, and a gaze estimate waits for the slowest.
 pub fn detect_all(images: &[Gray], cfg: &PupilConfig) -> Vec<PupilObs> {
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .min(images.len());
+    // Asked once: the standard library reads the cgroup's quota files each time (a
+    // twentieth of a gaze estimate).
+    static CORES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    let cores = *CORES.get_or_init(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
+    let threads = cores.min(images.len());
     if threads <= 1 {
         return images.iter().map(|g| detect(g, cfg)).collect();
     }

@@ -103,8 +103,22 @@ fn median(mut v: Vec<f32>) -> f32 {
 
 /// The network input of one crop, channels-first (`channels * size * size`).
 pub fn input(sample: &Sample, spec: &CropSpec, kind: InputKind) -> Vec<f32> {
+    let image = (
+        sample.width,
+        sample.height,
+        &sample.rgb[..],
+        &sample.depth_m[..],
+    );
+    input_from(image, spec, kind)
+}
+
+/// [`input`] from an image's parts, `(width, height, rgb, depth_m)`, without a [`Sample`].
+pub fn input_from(
+    (w, h, rgb_px, depth_m): (usize, usize, &[u8], &[f32]),
+    spec: &CropSpec,
+    kind: InputKind,
+) -> Vec<f32> {
     let n = spec.size;
-    let (w, h) = (sample.width, sample.height);
     let mut depth = vec![0f32; n * n];
     let mut rgb = vec![0f32; 3 * n * n];
     let mut valid = Vec::with_capacity(n * n);
@@ -117,13 +131,13 @@ pub fn input(sample: &Sample, spec: &CropSpec, kind: InputKind) -> Vec<f32> {
                 continue;
             }
             let s = yi as usize * w + xi as usize;
-            let d = sample.depth_m[s];
+            let d = depth_m[s];
             if d > 0.0 && d.is_finite() {
                 depth[i] = d;
                 valid.push(d);
             }
             for c in 0..3 {
-                rgb[c * n * n + i] = sample.rgb[3 * s + c] as f32 / 255.0 - 0.5;
+                rgb[c * n * n + i] = rgb_px[3 * s + c] as f32 / 255.0 - 0.5;
             }
         }
     }
