@@ -17,3 +17,4 @@ pub mod robot;
 pub mod scene;
 pub mod session;
 pub mod sim;
+pub mod wide;

@@ -79,6 +79,14 @@ impl Gray {
     /// [`Gray::downscale`] and the whole image's [`Moments`], in one pass over it (the
     /// tracker needs both, and a 400x400 frame is read from memory once).
     pub fn downscale_with_moments(&self, f: usize) -> (Gray, Moments) {
+        crate::wide::with_avx2(
+            #[inline(always)]
+            || self.downscale_with_moments_impl(f),
+        )
+    }
+
+    #[inline(always)]
+    fn downscale_with_moments_impl(&self, f: usize) -> (Gray, Moments) {
         let f = f.max(1);
         let (w, h) = (self.width, self.height);
         let (sw, sh) = (w / f, h / f);
@@ -162,7 +170,15 @@ impl Gray {
     /// [`Gray::blur_box`] of the box `[x0, y0, x1, y1]` written into `out` (an image of
     /// this one's size), whose other pixels are left as they are: the tracker widens
     /// the blurred box when the pupil needs it.
-    pub fn blur_box_into(&self, sigma: f64, [x0, y0, x1, y1]: [usize; 4], out: &mut Gray) {
+    pub fn blur_box_into(&self, sigma: f64, bx: [usize; 4], out: &mut Gray) {
+        crate::wide::with_avx2(
+            #[inline(always)]
+            || self.blur_box_into_impl(sigma, bx, out),
+        )
+    }
+
+    #[inline(always)]
+    fn blur_box_into_impl(&self, sigma: f64, [x0, y0, x1, y1]: [usize; 4], out: &mut Gray) {
         assert!(
             out.width == self.width && out.height == self.height,
             "blur_box_into: a {}x{} output for a {}x{} image",
@@ -221,6 +237,14 @@ impl Gray {
 
     /// Sobel gradients inside the box `[x0, x1) x [y0, y1)`, kept one pixel off the border.
     pub fn gradients_box(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Gradients {
+        crate::wide::with_avx2(
+            #[inline(always)]
+            || self.gradients_box_impl(x0, y0, x1, y1),
+        )
+    }
+
+    #[inline(always)]
+    fn gradients_box_impl(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Gradients {
         let (w, h) = (self.width, self.height);
         let (x0, y0) = (x0.max(1), y0.max(1));
         let (x1, y1) = (x1.min(w - 1).max(x0), y1.min(h - 1).max(y0));
@@ -289,6 +313,14 @@ impl Lanes {
     /// larger loop the compiler stopped vectorising it.
     #[inline(never)]
     fn add_row(&mut self, row: &[f32]) -> (f64, f64) {
+        crate::wide::with_avx2(
+            #[inline(always)]
+            || self.add_row_impl(row),
+        )
+    }
+
+    #[inline(always)]
+    fn add_row_impl(&mut self, row: &[f32]) -> (f64, f64) {
         let (mut a, mut b) = ([0.0f32; 8], [0.0f32; 8]);
         let (lo, hi) = (&mut self.lo, &mut self.hi);
         let mut chunks = row.chunks_exact(8);

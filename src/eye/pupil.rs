@@ -82,6 +82,19 @@ impl PupilObs {
 /// strongest, separated peaks (coarse image pixels) with their responses, strongest
 /// first.
 fn frst_dark(img: &Gray, radii: &[usize], alpha: f64, count: usize) -> Vec<(usize, usize, f64)> {
+    crate::wide::with_avx2(
+        #[inline(always)]
+        || frst_dark_impl(img, radii, alpha, count),
+    )
+}
+
+#[inline(always)]
+fn frst_dark_impl(
+    img: &Gray,
+    radii: &[usize],
+    alpha: f64,
+    count: usize,
+) -> Vec<(usize, usize, f64)> {
     let (w, h) = (img.width, img.height);
     let grad = img.gradients_box(0, 0, w, h);
     let (gx, gy, mags) = grad.parts();

@@ -362,19 +362,10 @@ impl candle_core::CustomOp2 for CpuWindowAttention {
 
 /// The softmax of one row, in place: in AVX2's lanes where the CPU has them.
 fn softmax_in_place(row: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
-        unsafe { softmax_in_place_avx2(row) };
-        return;
-    }
-    softmax_row(row);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn softmax_in_place_avx2(row: &mut [f32]) {
-    softmax_row(row);
+    crate::wide::with_avx2(
+        #[inline(always)]
+        || softmax_row(row),
+    )
 }
 
 /// Max and sum over eight partial lanes, so that the compiler can vectorise them.
@@ -496,22 +487,13 @@ fn gelu_one(x: f32) -> f32 {
     0.5 * x * (1.0 + erf)
 }
 
-/// [`gelu_one`] over `v`, in AVX2's eight lanes where the CPU has them (the same operations,
-/// so the same values: there is no fused multiply-add in it); baseline x86-64 has four.
+/// [`gelu_one`] over `v`, in AVX2's eight lanes where the CPU has them (baseline x86-64
+/// has four).
 fn gelu_in_place(v: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
-        unsafe { gelu_in_place_avx2(v) };
-        return;
-    }
-    v.iter_mut().for_each(|x| *x = gelu_one(*x));
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn gelu_in_place_avx2(v: &mut [f32]) {
-    v.iter_mut().for_each(|x| *x = gelu_one(*x));
+    crate::wide::with_avx2(
+        #[inline(always)]
+        || v.iter_mut().for_each(|x| *x = gelu_one(*x)),
+    )
 }
 
 impl candle_core::CustomOp1 for FastGelu {
