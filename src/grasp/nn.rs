@@ -4,6 +4,10 @@
 //! built on them trains only the parameters outside the normalisations and attention. Here
 //! both are composed from differentiable primitives when `train` is set, and use the fused
 //! kernels for inference, where they are faster (a test checks the two agree).
+//!
+//! Inference on the CPU also runs each linear layer (with the GELU after it) and each
+//! window attention as one operation of its own (`CpuLinear`, [`window_attention_cpu`]),
+//! which makes no intermediate tensors; tests check them against the training path.
 
 use candle_core::{Result, Tensor, D};
 use candle_nn::VarBuilder;
