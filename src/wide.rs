@@ -3,8 +3,9 @@
 //!
 //! [`with_avx2`] runs a closure compiled with AVX2 enabled; what the closure calls must
 //! be inlined into it (`#[inline(always)]`) to be compiled that way too. The same
-//! operations in the same order give the same values either way: there is no fused
-//! multiply-add in AVX2 itself, and the compiler does not reassociate floating point.
+//! operations in the same order give the same values either way: Rust neither fuses a
+//! multiply and an add nor reassociates floating point, and enabling AVX2 does not enable
+//! FMA.
 
 /// Runs `f` compiled for AVX2 where the CPU has it, and as it is elsewhere. Pass the
 /// closure with `#[inline(always)]`.

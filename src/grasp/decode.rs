@@ -58,6 +58,12 @@ pub struct Detection {
 /// rows (an edge-replicated copy for the horizontal one), which the compiler vectorises:
 /// the same sums per pixel as a loop over taps per pixel, a tenth of the time.
 pub fn gaussian_blur(src: &[f32], h: usize, w: usize, sigma: f32) -> Vec<f32> {
+    assert_eq!(
+        src.len(),
+        h * w,
+        "gaussian_blur: {} values for {h} x {w}",
+        src.len()
+    );
     if sigma <= 0.0 || h == 0 || w == 0 {
         return src.to_vec();
     }
@@ -187,7 +193,8 @@ mod tests {
         let src: Vec<f32> = (0..h * w)
             .map(|i| ((i * 7919) % 101) as f32 / 101.0)
             .collect();
-        for sigma in [0.7f32, 2.0, 6.0] {
+        // The last radius (36) is wider and taller than the image.
+        for sigma in [0.7f32, 2.0, 6.0, 12.0] {
             let r = (3.0 * sigma).ceil() as isize;
             let k: Vec<f32> = (-r..=r)
                 .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())

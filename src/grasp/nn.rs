@@ -307,8 +307,8 @@ impl candle_core::CustomOp2 for CpuWindowAttention {
                 let (q, k, v) = (h * hd, c + h * hd, 2 * c + h * hd);
                 // SAFETY: `scores` is n x n row-major. q and k are read at rows of stride
                 // 3c within this window's n x 3c block, hd columns from their offsets
-                // (q < k < v, each + hd <= 3c); the output is this window's n x c block
-                // at column h * hd, hd wide.
+                // (q = h hd and k = c + h hd, each + hd <= 3c), so their last elements lie
+                // before n 3c.
                 unsafe {
                     // scores = term + scale q k^T
                     gemm::gemm(
@@ -334,6 +334,11 @@ impl candle_core::CustomOp2 for CpuWindowAttention {
                     );
                 }
                 scores.chunks_exact_mut(n).for_each(softmax_in_place);
+                // SAFETY: `scores` is n x n row-major; v is read at rows of stride 3c
+                // from offset 2c + h * hd, hd columns, its last element at
+                // (n - 1) 3c + 2c + h hd + hd - 1 < n 3c, inside this window's block; the
+                // output is written at rows of stride c from w n c + h hd, hd columns, its
+                // last element at w n c + (n - 1) c + h hd + hd - 1 < (w + 1) n c.
                 unsafe {
                     // out = softmax(scores) v
                     gemm::gemm(
@@ -459,7 +464,8 @@ pub fn gelu(x: &Tensor, train: bool) -> Result<Tensor> {
 #[derive(Debug, Clone, Copy)]
 pub struct FastGelu;
 
-/// e^y for y <= 0 (relative error about 2e-7; 0 below -87).
+/// e^y for y <= 0 (relative error about 2e-7), exactly 0 below -87 (and for NaN): a
+/// softmax's masked entries must come out zero, not subnormal (see `swin::MASKED`).
 #[inline(always)]
 fn exp_nonpositive(y: f32) -> f32 {
     let k = y.max(-87.0) * std::f32::consts::LOG2_E;
@@ -476,7 +482,13 @@ fn exp_nonpositive(y: f32) -> f32 {
     // 2^n from the integer n that sits in the low bits of `shifted`: integer operations
     // only, which vectorise where a float-to-int cast (saturating in Rust) does not.
     let n_int = shifted.to_bits().wrapping_sub(MAGIC.to_bits());
-    p * f32::from_bits(n_int.wrapping_add(127) << 23)
+    let e = p * f32::from_bits(n_int.wrapping_add(127) << 23);
+    // A select, which vectorises as a blend.
+    if y > -87.0 {
+        e
+    } else {
+        0.0
+    }
 }
 
 #[inline(always)]
@@ -544,6 +556,32 @@ mod tests {
         let s2 = softmax_last_dim(&x, false).unwrap();
         let d = (s1 - s2).unwrap().abs().unwrap().max_all().unwrap();
         assert!(d.to_scalar::<f32>().unwrap() < 1e-6);
+    }
+
+    /// A masked entry's weight is exactly zero, not a subnormal number (whose products
+    /// take the CPU's slow path), and the row still sums to one.
+    #[test]
+    fn masked_softmax_weights_are_zero() {
+        let mut row: Vec<f32> = (0..49)
+            .map(|i| {
+                if i % 3 == 0 {
+                    -1e4
+                } else {
+                    (i % 7) as f32 * 0.3
+                }
+            })
+            .collect();
+        softmax_in_place(&mut row);
+        for (i, v) in row.iter().enumerate() {
+            if i % 3 == 0 {
+                assert_eq!(*v, 0.0, "entry {i}");
+            } else {
+                assert!(v.is_normal(), "entry {i}: {v}");
+            }
+        }
+        assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert_eq!(exp_nonpositive(-87.5), 0.0);
+        assert!((exp_nonpositive(-1.0) - (-1f32).exp()).abs() < 1e-7);
     }
 
     /// The inference product (bias first, product onto it, GELU in place) is the
