@@ -1106,6 +1106,15 @@ pub fn run(
         .filter(|t| shard.includes(t.id) && !rows.iter().any(|r| r.trial == t.id))
         .collect();
     let total = rows.len() + todo.len();
+    let kept = rows.iter().filter(|r| shard.includes(r.trial)).count();
+    if kept > 0 {
+        // A rerun into the same folder resumes; say so, or a finished run looks instant.
+        eprintln!(
+            "{kept} trial(s) already in {} (same configuration) are kept, {} to run; use a new --out to run them all again",
+            path.display(),
+            todo.len()
+        );
+    }
     let mut file = std::fs::OpenOptions::new()
         .append(true)
         .open(&path)
