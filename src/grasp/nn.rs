@@ -149,6 +149,49 @@ fn f32s<'a>(
     Ok(&data[start..end])
 }
 
+/// `dst = alpha dst + beta lhs rhs` in f32 by gemm, one thread (or candle's count where
+/// `threaded`): `dst` is m x n with rows `dst_rs` apart, `lhs` m x k with rows `lhs_rs`
+/// apart, both with adjacent columns; `rhs` k x n with element (i, j) at
+/// `i * rhs_rs + j * rhs_cs`. `alpha` 0 leaves `dst` unread.
+///
+/// # Safety
+/// The pointers must reach every element those shapes and strides name.
+unsafe fn gemm_f32(
+    (m, n, k): (usize, usize, usize),
+    (dst, dst_rs): (*mut f32, usize),
+    (lhs, lhs_rs): (*const f32, usize),
+    (rhs, rhs_rs, rhs_cs): (*const f32, usize, usize),
+    alpha: f32,
+    beta: f32,
+    threaded: bool,
+) {
+    let parallelism = match candle_core::utils::get_num_threads() {
+        t if threaded && t > 1 => gemm::Parallelism::Rayon(t),
+        _ => gemm::Parallelism::None,
+    };
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        1,
+        dst_rs as isize,
+        alpha != 0.0,
+        lhs,
+        1,
+        lhs_rs as isize,
+        rhs,
+        rhs_cs as isize,
+        rhs_rs as isize,
+        alpha,
+        beta,
+        false,
+        false,
+        false,
+        parallelism,
+    );
+}
+
 impl CpuLinear {
     fn run(
         &self,
@@ -176,34 +219,18 @@ impl CpuLinear {
             }
             None => vec![0f32; rows * n],
         };
-        let parallelism = match candle_core::utils::get_num_threads() {
-            t if t > 1 => gemm::Parallelism::Rayon(t),
-            _ => gemm::Parallelism::None,
-        };
         // SAFETY: `dst` holds rows x n, row-major; `xs` rows x k, row-major; `ws` n x k
         // row-major, read as its transpose (k x n: row stride 1, column stride k). All
         // three slices are as long as those shapes say (checked above and by the layouts).
         unsafe {
-            gemm::gemm(
-                rows,
-                n,
-                k,
-                dst.as_mut_ptr(),
-                1,
-                n as isize,
-                b.is_some(),
-                xs.as_ptr(),
-                1,
-                k as isize,
-                ws.as_ptr(),
-                k as isize,
-                1,
+            gemm_f32(
+                (rows, n, k),
+                (dst.as_mut_ptr(), n),
+                (xs.as_ptr(), k),
+                (ws.as_ptr(), 1, k),
+                if b.is_some() { 1.0 } else { 0.0 },
                 1.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism,
+                true,
             );
         }
         if self.gelu {
@@ -311,26 +338,14 @@ impl candle_core::CustomOp2 for CpuWindowAttention {
                 // before n 3c.
                 unsafe {
                     // scores = term + scale q k^T
-                    gemm::gemm(
-                        n,
-                        n,
-                        hd,
-                        scores.as_mut_ptr(),
-                        1,
-                        n as isize,
-                        true,
-                        x.as_ptr().add(q),
-                        1,
-                        c3 as isize,
-                        x.as_ptr().add(k),
-                        c3 as isize,
-                        1,
+                    gemm_f32(
+                        (n, n, hd),
+                        (scores.as_mut_ptr(), n),
+                        (x.as_ptr().add(q), c3),
+                        (x.as_ptr().add(k), 1, c3),
                         1.0,
                         self.scale,
                         false,
-                        false,
-                        false,
-                        gemm::Parallelism::None,
                     );
                 }
                 scores.chunks_exact_mut(n).for_each(softmax_in_place);
@@ -341,26 +356,14 @@ impl candle_core::CustomOp2 for CpuWindowAttention {
                 // last element at w n c + (n - 1) c + h hd + hd - 1 < (w + 1) n c.
                 unsafe {
                     // out = softmax(scores) v
-                    gemm::gemm(
-                        n,
-                        hd,
-                        n,
-                        out.as_mut_ptr().add(w * n * c + h * hd),
-                        1,
-                        c as isize,
-                        false,
-                        scores.as_ptr(),
-                        1,
-                        n as isize,
-                        x.as_ptr().add(v),
-                        1,
-                        c3 as isize,
+                    gemm_f32(
+                        (n, hd, n),
+                        (out.as_mut_ptr().add(w * n * c + h * hd), c),
+                        (scores.as_ptr(), n),
+                        (x.as_ptr().add(v), c3, 1),
                         0.0,
                         1.0,
                         false,
-                        false,
-                        false,
-                        gemm::Parallelism::None,
                     );
                 }
             }

@@ -156,14 +156,24 @@ impl WindowAttention {
         let hd = c / self.num_heads;
         let qkv = self.qkv.forward_t(x, train)?;
         let bias = self.bias(ws, n, x.device())?;
-        if !train && x.device().is_cpu() && x.dtype() == candle_core::DType::F32 {
-            // Bias and mask in one `(windows, heads, n, n)` term for every batch.
-            let term = match mask {
-                Some(mask) => bias.unsqueeze(0)?.broadcast_add(&mask.unsqueeze(1)?)?,
-                None => bias.unsqueeze(0)?,
-            };
-            let out = window_attention_cpu(&qkv, &term, self.num_heads, self.scale as f32)?;
-            return self.proj.forward_t(&out, train);
+        // Inference: bias and mask made into one contiguous `(windows, heads, n, n)` term,
+        // added over the batch, whose broadcast is along the leading dimension only (a mask
+        // broadcast over the heads inside took candle's CPU backend 8 of a shifted block's
+        // 11 ms at the first stage).
+        let term = match (train, mask) {
+            (true, _) => None,
+            (false, Some(mask)) => Some(
+                bias.unsqueeze(0)?
+                    .broadcast_add(&mask.unsqueeze(1)?)?
+                    .contiguous()?,
+            ),
+            (false, None) => Some(bias.unsqueeze(0)?),
+        };
+        if let Some(term) = &term {
+            if x.device().is_cpu() && x.dtype() == candle_core::DType::F32 {
+                let out = window_attention_cpu(&qkv, term, self.num_heads, self.scale as f32)?;
+                return self.proj.forward_t(&out, train);
+            }
         }
         let qkv = qkv
             .reshape((bw, n, 3, self.num_heads, hd))?
@@ -172,7 +182,13 @@ impl WindowAttention {
         let k = qkv.get(1)?.contiguous()?;
         let v = qkv.get(2)?.contiguous()?;
         let mut attn = q.matmul(&k.t()?)?; // (bw, heads, n, n)
-        if train {
+        if let Some(term) = term {
+            let per = term.elem_count();
+            attn = attn
+                .reshape((bw * self.num_heads * n * n / per, per))?
+                .broadcast_add(&term.reshape((1, per))?)?
+                .reshape((bw, self.num_heads, n, n))?;
+        } else {
             // The bias repeated over the windows by a matrix product (see `repeat_rows`).
             attn = (attn + repeat_rows(&bias, bw)?.reshape((bw, self.num_heads, n, n))?)?;
             if let Some(mask) = mask {
@@ -182,23 +198,6 @@ impl WindowAttention {
                     .broadcast_add(&mask.unsqueeze(1)?.unsqueeze(0)?)?
                     .reshape((bw, self.num_heads, n, n))?;
             }
-        } else {
-            // Inference: bias and mask made into one contiguous `(windows, heads, n, n)`
-            // term and added over the batch, whose broadcast is along the leading
-            // dimension only (a mask broadcast over the heads inside took candle's CPU
-            // backend 8 of a shifted block's 11 ms at the first stage).
-            let term = match mask {
-                Some(mask) => bias
-                    .unsqueeze(0)?
-                    .broadcast_add(&mask.unsqueeze(1)?)?
-                    .contiguous()?,
-                None => bias.unsqueeze(0)?,
-            };
-            let per = term.elem_count();
-            attn = attn
-                .reshape((bw * self.num_heads * n * n / per, per))?
-                .broadcast_add(&term.reshape((1, per))?)?
-                .reshape((bw, self.num_heads, n, n))?;
         }
         let attn = softmax_last_dim(&attn, train)?;
         let out = attn.matmul(&v)?.transpose(1, 2)?.reshape((bw, n, c))?;
