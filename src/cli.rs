@@ -238,7 +238,8 @@ enum Command {
     Train {
         #[arg(long)]
         data: PathBuf,
-        /// compact, tiny, small or base.
+        /// compact, tiny, small or base, or a JSON config file (as written beside weights;
+        /// --input and --scale apply to it).
         #[arg(long, default_value = "compact")]
         config: String,
         /// depth, rgb or rgbd.
@@ -258,6 +259,10 @@ enum Command {
         /// model's config, so evaluation and the pipeline take their crops at the same zoom.
         #[arg(long, default_value_t = 1.0)]
         scale: f64,
+        /// Train the first N steps on synthetic bars on a noisy table (the backbone learns
+        /// orientation there before it meets the data's images; see models/README.md).
+        #[arg(long, default_value_t = 0)]
+        pretrain_shapes: usize,
         #[arg(long, default_value_t = 1e-4)]
         lr: f64,
         /// Weights of the quality, angle and width losses, as Q,A,W.
@@ -646,6 +651,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             batch,
             size,
             scale,
+            pretrain_shapes,
             lr,
             loss_weights,
             checkpoint_every,
@@ -655,12 +661,23 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             use crate::grasp::{GraspFormerConfig, InputKind};
             let kind = InputKind::parse(&input)
                 .with_context(|| format!("--input {input}: expected depth, rgb or rgbd"))?;
-            let mut cfg = GraspFormerConfig::preset(&config, kind).with_context(|| {
-                format!(
-                    "--config {config}: expected one of {}",
-                    GraspFormerConfig::PRESETS.join(", ")
-                )
-            })?;
+            let mut cfg = if config.ends_with(".json") {
+                let text = std::fs::read_to_string(&config)
+                    .with_context(|| format!("--config {config}: cannot read it"))?;
+                let mut c: GraspFormerConfig = serde_json::from_str(&text)
+                    .with_context(|| format!("--config {config}: not a GraspFormer config"))?;
+                c.input = kind;
+                c.validate()
+                    .map_err(|e| anyhow::anyhow!("--config {config}: {e}"))?;
+                c
+            } else {
+                GraspFormerConfig::preset(&config, kind).with_context(|| {
+                    format!(
+                        "--config {config}: expected one of {} or a JSON config file",
+                        GraspFormerConfig::PRESETS.join(", ")
+                    )
+                })?
+            };
             if !(scale.is_finite() && (0.1..=4.0).contains(&scale)) {
                 bail!("--scale {scale}: must be in [0.1, 4]");
             }
@@ -693,6 +710,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 loss_weights: weights,
                 checkpoint_every,
                 seed,
+                pretrain_shapes,
                 ..Default::default()
             };
             let log = crate::grasp::train::train(

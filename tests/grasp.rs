@@ -79,6 +79,8 @@ fn dataset_train_and_eval_end_to_end() {
         "64",
         "--checkpoint-every",
         "1",
+        "--pretrain-shapes",
+        "1",
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(model.exists() && config_path(&model).exists());
@@ -126,6 +128,11 @@ fn dataset_train_and_eval_end_to_end() {
     let log: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("m.train.json")).unwrap()).unwrap();
     assert_eq!(log["step"].as_u64(), Some(3));
+    // The first step was on synthetic bars; the run says so.
+    assert_eq!(
+        log["segments"][0]["options"]["pretrain_shapes"].as_u64(),
+        Some(1)
+    );
     // Of pcd0001, pcd0004 and pcd0005 only the last has a grasp (the others show objects too
     // wide for the gripper).
     assert_eq!(log["train_images"].as_u64(), Some(1));
@@ -237,6 +244,26 @@ fn cli_rejects_bad_flags() {
     fails_with(
         &["train", "--data", o, "--input", "thermal"],
         &["--input thermal"],
+    );
+    // A config file that is missing, not a config, or not a valid one.
+    let missing = d.join("none.json");
+    fails_with(
+        &["train", "--data", o, "--config", missing.to_str().unwrap()],
+        &["none.json", "cannot read"],
+    );
+    let junk = d.join("junk.json");
+    std::fs::write(&junk, r#"{"name": "x"}"#).unwrap();
+    fails_with(
+        &["train", "--data", o, "--config", junk.to_str().unwrap()],
+        &["junk.json", "not a GraspFormer config"],
+    );
+    let mut c = GraspFormerConfig::preset("compact", InputKind::Rgbd).unwrap();
+    c.num_heads[2] = 5;
+    let invalid = d.join("invalid.json");
+    std::fs::write(&invalid, serde_json::to_string(&c).unwrap()).unwrap();
+    fails_with(
+        &["train", "--data", o, "--config", invalid.to_str().unwrap()],
+        &["invalid.json", "num_heads[2]"],
     );
     for bad in ["1,x,1", "1,-1,1", "0,0,0", "1,1"] {
         fails_with(

@@ -1,6 +1,7 @@
 //! GraspFormer configurations: the Swin widths and depths of the paper's latency table
-//! (Swin-T, -S, -B, after Liu et al. 2021) and `compact`, the size of the public transformer
-//! grasp detector (embed 48, depths 2-2-2-2, heads 1-2-4-8).
+//! (Swin-T, -S, -B, after Liu et al. 2021), `compact`, the size of the public transformer
+//! grasp detector (embed 48, depths 2-2-2-2, heads 1-2-4-8), and `nano` (embed 16, one block
+//! a stage), which learns the angle on the twin's images where the larger ones have not yet.
 
 use serde::{Deserialize, Serialize};
 
@@ -83,11 +84,13 @@ fn unit_scale() -> f64 {
 }
 
 impl GraspFormerConfig {
-    pub const PRESETS: [&'static str; 4] = ["compact", "tiny", "small", "base"];
+    pub const PRESETS: [&'static str; 5] = ["nano", "compact", "tiny", "small", "base"];
 
     /// The named preset for an input kind, or `None` for an unknown name.
     pub fn preset(name: &str, input: InputKind) -> Option<Self> {
         let (embed_dim, depths, num_heads, decoder_dim) = match name {
+            // The network of the bars test, small enough to train in minutes on two cores.
+            "nano" => (16, [1, 1, 1, 1], [1, 1, 2, 2], 16),
             "compact" => (48, [2, 2, 2, 2], [1, 2, 4, 8], 48),
             "tiny" => (96, [2, 2, 6, 2], [3, 6, 12, 24], 64),
             "small" => (96, [2, 2, 18, 2], [3, 6, 12, 24], 64),
@@ -102,9 +105,9 @@ impl GraspFormerConfig {
             depths,
             num_heads,
             window_size: 7,
-            mlp_ratio: 4.0,
+            mlp_ratio: if name == "nano" { 2.0 } else { 4.0 },
             decoder_dim,
-            head_dim: 16,
+            head_dim: if name == "nano" { 4 } else { 16 },
             input_scale: 1.0,
             decoder_norm: true,
         })

@@ -152,11 +152,17 @@ pub fn input_from(
             }
         })
         .collect();
+    stack_channels(kind, dch, rgb)
+}
+
+/// The network's channels for `kind` from a crop's depth plane and three colour planes:
+/// depth, colour, or depth then colour.
+pub fn stack_channels(kind: InputKind, depth: Vec<f32>, rgb: Vec<f32>) -> Vec<f32> {
     match kind {
-        InputKind::Depth => dch,
+        InputKind::Depth => depth,
         InputKind::Rgb => rgb,
         InputKind::Rgbd => {
-            let mut out = dch;
+            let mut out = depth;
             out.extend_from_slice(&rgb);
             out
         }

@@ -9,6 +9,7 @@ pub mod evaluate;
 pub mod graspformer;
 pub mod nn;
 pub mod rect;
+pub mod shapes;
 pub mod swin;
 pub mod train;
 

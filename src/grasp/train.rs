@@ -3,6 +3,8 @@
 //! width maps over the labelled grasp pixels ([`Losses`]), and augmentation by rotation, zoom
 //! and a jittered crop around a labelled grasp.
 //!
+//! With `pretrain_shapes`, the first steps see synthetic bars ([`super::shapes`]) instead.
+//!
 //! The training images are those in neither validation split, so one model can be scored
 //! honestly image-wise and object-wise. Checkpoints (weights, config and the run's JSON log)
 //! are written every `checkpoint_every` steps through temporary files; `--resume` continues
@@ -38,6 +40,10 @@ pub struct TrainOptions {
     pub seed: u64,
     /// Validation images scored at each checkpoint (0: none).
     pub val_images: usize,
+    /// The first this many steps train on synthetic bars ([`super::shapes`]) instead of
+    /// the data's images.
+    #[serde(default)]
+    pub pretrain_shapes: usize,
 }
 
 impl Default for TrainOptions {
@@ -53,6 +59,7 @@ impl Default for TrainOptions {
             warmup_steps: 100,
             seed: 0,
             val_images: 40,
+            pretrain_shapes: 0,
         }
     }
 }
@@ -273,16 +280,21 @@ pub fn train(
     let base_seconds = log.seconds;
     while log.step < opts.steps {
         let mut rng = Rng::derive(opts.seed, log.step as u64);
-        let mut xs = Vec::with_capacity(opts.batch * c * n * n);
-        let mut ts: [Vec<f32>; 4] = Default::default();
-        for _ in 0..opts.batch {
-            let s = &samples[(rng.f64() * samples.len() as f64) as usize];
-            let (x, t) = augmented(s, n, config.input_scale, &mut rng, kind);
-            xs.extend(x);
-            for (dst, src) in ts.iter_mut().zip(t) {
-                dst.extend(src);
+        let (xs, ts) = if log.step < opts.pretrain_shapes {
+            super::shapes::batch(&mut rng, opts.batch, n, kind)
+        } else {
+            let mut xs = Vec::with_capacity(opts.batch * c * n * n);
+            let mut ts: [Vec<f32>; 4] = Default::default();
+            for _ in 0..opts.batch {
+                let s = &samples[(rng.f64() * samples.len() as f64) as usize];
+                let (x, t) = augmented(s, n, config.input_scale, &mut rng, kind);
+                xs.extend(x);
+                for (dst, src) in ts.iter_mut().zip(t) {
+                    dst.extend(src);
+                }
             }
-        }
+            (xs, ts)
+        };
         let b = opts.batch;
         let x = Tensor::from_vec(xs, (b, c, n, n), dev)?;
         let [tq, tc, tsn, tw] = ts.map(|t| Tensor::from_vec(t, (b, 1, n, n), dev));
