@@ -88,13 +88,13 @@ impl GraspFormerConfig {
 
     /// The named preset for an input kind, or `None` for an unknown name.
     pub fn preset(name: &str, input: InputKind) -> Option<Self> {
-        let (embed_dim, depths, num_heads, decoder_dim) = match name {
+        let (embed_dim, depths, num_heads, mlp_ratio, decoder_dim, head_dim) = match name {
             // The network of the bars test, small enough to train in minutes on two cores.
-            "nano" => (16, [1, 1, 1, 1], [1, 1, 2, 2], 16),
-            "compact" => (48, [2, 2, 2, 2], [1, 2, 4, 8], 48),
-            "tiny" => (96, [2, 2, 6, 2], [3, 6, 12, 24], 64),
-            "small" => (96, [2, 2, 18, 2], [3, 6, 12, 24], 64),
-            "base" => (128, [2, 2, 18, 2], [4, 8, 16, 32], 96),
+            "nano" => (16, [1, 1, 1, 1], [1, 1, 2, 2], 2.0, 16, 4),
+            "compact" => (48, [2, 2, 2, 2], [1, 2, 4, 8], 4.0, 48, 16),
+            "tiny" => (96, [2, 2, 6, 2], [3, 6, 12, 24], 4.0, 64, 16),
+            "small" => (96, [2, 2, 18, 2], [3, 6, 12, 24], 4.0, 64, 16),
+            "base" => (128, [2, 2, 18, 2], [4, 8, 16, 32], 4.0, 96, 16),
             _ => return None,
         };
         Some(Self {
@@ -105,9 +105,9 @@ impl GraspFormerConfig {
             depths,
             num_heads,
             window_size: 7,
-            mlp_ratio: if name == "nano" { 2.0 } else { 4.0 },
+            mlp_ratio,
             decoder_dim,
-            head_dim: if name == "nano" { 4 } else { 16 },
+            head_dim,
             input_scale: 1.0,
             decoder_norm: true,
         })
