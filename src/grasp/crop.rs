@@ -93,7 +93,8 @@ impl CropSpec {
     }
 }
 
-fn median(mut v: Vec<f32>) -> f32 {
+/// The median of `v` (0 for none).
+pub(super) fn median(mut v: Vec<f32>) -> f32 {
     if v.is_empty() {
         return 0.0;
     }
@@ -153,6 +154,23 @@ pub fn input_from(
         })
         .collect();
     stack_channels(kind, dch, rgb)
+}
+
+/// A batch of `b` examples, each an input and its four target maps, laid end to end.
+pub fn batch_of(
+    b: usize,
+    mut example: impl FnMut() -> (Vec<f32>, [Vec<f32>; 4]),
+) -> (Vec<f32>, [Vec<f32>; 4]) {
+    let mut xs = Vec::new();
+    let mut ts: [Vec<f32>; 4] = Default::default();
+    for _ in 0..b {
+        let (x, t) = example();
+        xs.extend(x);
+        for (dst, src) in ts.iter_mut().zip(t) {
+            dst.extend(src);
+        }
+    }
+    (xs, ts)
 }
 
 /// The network's channels for `kind` from a crop's depth plane and three colour planes:

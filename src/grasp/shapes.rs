@@ -11,7 +11,7 @@
 //! orientation rather than the exact pixel pattern of a clean bar's edge.
 
 use super::config::InputKind;
-use super::crop::{stack_channels, targets};
+use super::crop::{batch_of, median, stack_channels, targets};
 use super::rect::GraspRect;
 use crate::rng::Rng;
 
@@ -38,16 +38,7 @@ impl Bar {
 /// A batch of `b` synthetic crops of side `n`: the inputs (`b * channels * n * n`) and the
 /// four target maps (each `b * n * n`).
 pub fn batch(rng: &mut Rng, b: usize, n: usize, kind: InputKind) -> (Vec<f32>, [Vec<f32>; 4]) {
-    let mut xs = Vec::with_capacity(b * kind.channels() * n * n);
-    let mut ts: [Vec<f32>; 4] = Default::default();
-    for _ in 0..b {
-        let (x, t) = one(rng, n, kind);
-        xs.extend(x);
-        for (dst, src) in ts.iter_mut().zip(t) {
-            dst.extend(src);
-        }
-    }
-    (xs, ts)
+    batch_of(b, || one(rng, n, kind))
 }
 
 fn one(rng: &mut Rng, n: usize, kind: InputKind) -> (Vec<f32>, [Vec<f32>; 4]) {
@@ -80,8 +71,8 @@ fn draw_bars(rng: &mut Rng, n: usize) -> Vec<Bar> {
 fn render(rng: &mut Rng, bars: &[Bar], n: usize, kind: InputKind) -> (Vec<f32>, [Vec<f32>; 4]) {
     let nf = n as f64;
     // The table: a tilted plane (up to 0.26 dm across a crop of 64, some 15-20 degrees at
-    // the half zoom the twin's crops are cut at),
-    // a colour, and per-pixel noise in depth and colour.
+    // the half zoom the twin's crops are cut at), a colour, and per-pixel noise in depth
+    // and colour.
     let (gx, gy) = (rng.range(-0.004, 0.004), rng.range(-0.004, 0.004));
     let depth_noise = rng.range(0.0, 0.05);
     let colour_noise = rng.range(0.0, 0.08);
@@ -117,9 +108,7 @@ fn render(rng: &mut Rng, bars: &[Bar], n: usize, kind: InputKind) -> (Vec<f32>, 
         }
     }
     // Height above the crop's median surface, as the real input is.
-    let mut sorted = height.clone();
-    let mid = sorted.len() / 2;
-    let median = *sorted.select_nth_unstable_by(mid, f32::total_cmp).1;
+    let median = median(height.clone());
     let depth: Vec<f32> = height
         .iter()
         .map(|h| (h - median).clamp(-3.0, 3.0))

@@ -19,7 +19,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
 use serde::{Deserialize, Serialize};
 
 use super::config::GraspFormerConfig;
-use super::crop::{input, targets, CropSpec};
+use super::crop::{batch_of, input, targets, CropSpec};
 use super::data::{Dataset, Sample};
 use super::evaluate::{evaluate, EvalReport};
 use super::graspformer::{config_path, save, GraspFormer, GraspMaps, ModelError};
@@ -283,17 +283,10 @@ pub fn train(
         let (xs, ts) = if log.step < opts.pretrain_shapes {
             super::shapes::batch(&mut rng, opts.batch, n, kind)
         } else {
-            let mut xs = Vec::with_capacity(opts.batch * c * n * n);
-            let mut ts: [Vec<f32>; 4] = Default::default();
-            for _ in 0..opts.batch {
+            batch_of(opts.batch, || {
                 let s = &samples[(rng.f64() * samples.len() as f64) as usize];
-                let (x, t) = augmented(s, n, config.input_scale, &mut rng, kind);
-                xs.extend(x);
-                for (dst, src) in ts.iter_mut().zip(t) {
-                    dst.extend(src);
-                }
-            }
-            (xs, ts)
+                augmented(s, n, config.input_scale, &mut rng, kind)
+            })
         };
         let b = opts.batch;
         let x = Tensor::from_vec(xs, (b, c, n, n), dev)?;
