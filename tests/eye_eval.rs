@@ -45,7 +45,9 @@ fn eye_eval_meets_its_bounds_on_a_fixed_seed() {
     assert!(f(&["detection_rate_5px"]) >= 0.95);
     let refr = f(&["gaze_error_deg_refraction", "median"]);
     let paper = f(&["gaze_error_deg_paper_model", "median"]);
-    assert!(refr <= 0.5, "refraction-mode gaze error {refr} deg");
+    // The target is 0.5; 0.13 here with the refined glints and the pupil disc (0.3
+    // before them).
+    assert!(refr <= 0.25, "refraction-mode gaze error {refr} deg");
     let p95 = f(&["gaze_error_deg_refraction", "p95"]);
     assert!(p95 <= 1.5, "refraction-mode gaze error p95 {p95} deg");
     // Most open eyes get an estimate: the glints must be in view (with the cameras

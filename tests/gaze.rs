@@ -2,9 +2,10 @@
 //! the modelled eye: what the paper's refraction-free model costs, and how
 //! well the glint rays locate the cornea centre.
 
+use gazegrasp::eye::ellipse;
 use gazegrasp::eye::gaze::{
     cornea_center, optical_axis_paper, optical_axis_refracted, optical_axis_through_cornea,
-    CorneaModel, EyeCameraCalib, Kappa,
+    pupil_center_refracted, pupil_disc_refracted, CorneaModel, EyeCameraCalib, Kappa,
 };
 use gazegrasp::render::eye::{EyeParams, EyeState};
 use gazegrasp::render::rig::Rig;
@@ -74,7 +75,7 @@ fn optical_axis_and_cornea_centre_from_two_cameras() {
                         .acos()
                         .to_degrees(),
                 );
-                if let Some(c) = cornea_center([&calibs[0], &calibs[1]], [&all[0], &all[1]]) {
+                if let Some(c) = cornea_center([&calibs[0], &calibs[1]], [&all[0], &all[1]], 0.5) {
                     cornea_err.push((c - eye.cornea_center()).norm() * 1e3);
                     let a = optical_axis_through_cornea([&calibs[0], &calibs[1]], &c, pupils)
                         .expect("axis");
@@ -147,6 +148,140 @@ fn optical_axis_and_cornea_centre_from_two_cameras() {
         med(&axis_err) > 3.0 * med(&via_c) && med(&axis_err) < 30.0,
         "paper-model axis off by {} deg",
         med(&axis_err)
+    );
+}
+
+/// The image ellipse's centre is not the image of the pupil's centre: refraction
+/// magnifies the pupil's near side more than its far side. Tracing the whole
+/// ellipse back onto the pupil's plane removes that bias and measures the pupil.
+#[test]
+fn the_pupil_disc_traced_through_the_cornea_is_free_of_the_centre_bias() {
+    let rig = Rig::default_rig().expect("rig");
+    let tracker = rig.tracker_calib();
+    let angle = |a: &Vector3<f64>, b: &Vector3<f64>| {
+        a.normalize()
+            .dot(&b.normalize())
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees()
+    };
+    let (mut by_centre, mut by_disc, mut radius_err) = (Vec::new(), Vec::new(), Vec::new());
+    for ((side, centre, cams), eye_calib) in rig.eyes.iter().zip(&tracker.eyes) {
+        let calibs = [&eye_calib.cameras[0], &eye_calib.cameras[1]];
+        for (yaw, pitch) in [
+            (-25.0f64, -10.0f64),
+            (-10.0, 15.0),
+            (0.0, 0.0),
+            (15.0, -15.0),
+            (25.0, 10.0),
+        ] {
+            for pupil_r in [0.0015, 0.003] {
+                let (y, p) = (yaw.to_radians(), pitch.to_radians());
+                let target =
+                    centre + Vector3::new(y.cos() * p.cos(), y.sin() * p.cos(), p.sin()) * 0.6;
+                let params = EyeParams {
+                    pupil_radius_m: pupil_r,
+                    ..EyeParams::default()
+                };
+                let eye = EyeState::looking_at(params, *centre, *side, &Point3::from(target));
+                let fits: Vec<_> = cams
+                    .iter()
+                    .filter_map(|(_, cam)| cam.apparent_pupil(&eye))
+                    .filter_map(|ap| ellipse::fit(&ap.outline_px)?.to_ellipse())
+                    .collect();
+                assert_eq!(
+                    fits.len(),
+                    2,
+                    "pupil in view of both cameras at {yaw}, {pitch}"
+                );
+                let c = eye.cornea_center();
+                let cornea = CorneaModel::default();
+                let centres = [[fits[0].cx, fits[0].cy], [fits[1].cx, fits[1].cy]];
+                let naive = pupil_center_refracted(calibs, &c, centres, &cornea).expect("meet");
+                let d = pupil_disc_refracted(calibs, &c, [&fits[0], &fits[1]], naive, &cornea)
+                    .expect("disc");
+                assert!(d.radius_disagreement < 0.005, "{d:?}");
+                let (disc, radius) = (d.center, d.radius_m);
+                let truth = eye.pupil_center() - c;
+                by_centre.push(angle(&(naive - c), &truth));
+                by_disc.push(angle(&(disc - c), &truth));
+                radius_err.push((radius / pupil_r - 1.0).abs());
+            }
+        }
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let max = |v: &[f64]| v.iter().cloned().fold(0.0, f64::max);
+    let (mc, md) = (med(&mut by_centre), med(&mut by_disc));
+    eprintln!(
+        "axis from the ellipse centre: median {mc:.3} deg, max {:.3}; from the traced disc: median {md:.4}, max {:.4}; radius error max {:.2} %",
+        max(&by_centre),
+        max(&by_disc),
+        100.0 * max(&radius_err)
+    );
+    assert!(
+        md < 0.01 && max(&by_disc) < 0.02,
+        "disc axis off by {md} deg"
+    );
+    assert!(
+        mc > 3.0 * md,
+        "the centre's bias ({mc} deg) is not what the disc removes"
+    );
+    assert!(
+        max(&radius_err) < 0.005,
+        "pupil radius off by {} %",
+        100.0 * max(&radius_err)
+    );
+}
+
+/// A glint whose centre is off (cut by the lid, or a stray reflection matched to an
+/// LED) pulls the least-squares cornea centre; its plane misses the centre the
+/// others agree on, and it is dropped.
+#[test]
+fn the_cornea_centre_drops_a_glint_whose_plane_misses_it() {
+    let rig = Rig::default_rig().expect("rig");
+    let tracker = rig.tracker_calib();
+    let (side, centre, cams) = &rig.eyes[0];
+    let calibs = [&tracker.eyes[0].cameras[0], &tracker.eyes[0].cameras[1]];
+    let target = centre + Vector3::new(1.0, 0.1, -0.1) * 0.6;
+    let eye = EyeState::looking_at(EyeParams::default(), *centre, *side, &target);
+    let seen: Vec<Vec<Option<[f64; 2]>>> = cams
+        .iter()
+        .map(|(_, cam)| {
+            let gl = cam.glints(&eye);
+            (0..cam.leds.len())
+                .map(|i| {
+                    gl.iter()
+                        .find(|g| g.led == i && g.visible)
+                        .map(|g| g.image_px)
+                })
+                .collect()
+        })
+        .collect();
+    assert!(
+        seen.iter().all(|s| s.iter().flatten().count() >= 3),
+        "three glints per camera"
+    );
+    let mut moved = seen.clone();
+    let k = moved[1].iter().position(Option::is_some).expect("a glint");
+    let g = moved[1][k].expect("seen");
+    moved[1][k] = Some([g[0] + 2.5, g[1] - 2.0]);
+    let err = |glints: &[Vec<Option<[f64; 2]>>], max_px: f64| {
+        let c = cornea_center(calibs, [&glints[0], &glints[1]], max_px).expect("centre");
+        (c - eye.cornea_center()).norm() * 1e3
+    };
+    let (exact, kept, dropped) = (err(&seen, 0.5), err(&moved, 1e9), err(&moved, 0.5));
+    eprintln!("cornea centre error: exact glints {exact:.4} mm, one moved and kept {kept:.4}, dropped {dropped:.4}");
+    assert!(exact < 1e-3, "exact glints give {exact} mm");
+    assert!(
+        kept > 0.01,
+        "a moved glint should pull the centre ({kept} mm)"
+    );
+    assert!(
+        dropped < 1e-3,
+        "the moved glint was not dropped ({dropped} mm)"
     );
 }
 

@@ -5,6 +5,7 @@
 //! (Guestrin and Eizenman 2006: with two LEDs the centre lies on a line
 //! through each camera; two cameras intersect those lines).
 
+use crate::eye::ellipse::Ellipse;
 use crate::math::Pose;
 use nalgebra::{Point3, Unit, Vector3};
 
@@ -52,45 +53,57 @@ pub fn optical_axis_paper(
     Some(if a.x < 0.0 { -a } else { a })
 }
 
-/// The cornea centre from glints of at least two LEDs in each of two cameras:
-/// per camera the line o + t b with b = [(l1-o) x (u1-o)] x [(l2-o) x (u2-o)],
-/// then the point closest to both lines. `glints[c][k]` is the image of LED k
-/// of camera `c`'s calibration, where seen.
+/// The cornea centre from glints of at least two LEDs in each of two cameras
+/// (Guestrin and Eizenman 2006). Each glint's LED, its camera and its back-projected
+/// ray span a plane through the centre of a spherical cornea: n = (l - o) x u. The
+/// centre is the point nearest all planes of both cameras in least squares. A glint
+/// whose plane misses that point by more than `max_residual_px` (the miss over the
+/// distance to the camera, in pixels of that camera) is dropped, worst first, while
+/// its camera keeps two, and the centre is solved again: a reflection cut by the
+/// lid or the cornea's edge, or a stray one taken for an LED's, has its centre
+/// moved. `glints[c][k]` is the image of LED k of camera `c`'s calibration, where seen.
 pub fn cornea_center(
     cams: [&EyeCameraCalib; 2],
     glints: [&[Option<[f64; 2]>]; 2],
+    max_residual_px: f64,
 ) -> Option<Point3<f64>> {
-    let mut lines = Vec::new();
-    for c in 0..2 {
-        let o = cams[c].center();
-        let planes: Vec<Vector3<f64>> = cams[c]
-            .leds_head
-            .iter()
-            .zip(glints[c])
-            .filter_map(|(l, g)| g.map(|g| (l - o).cross(&cams[c].ray(g))))
-            .filter_map(|n| n.try_normalize(1e-12))
-            .collect();
-        if planes.len() < 2 {
-            return None;
-        }
-        // The best-conditioned pair of planes.
-        let mut best: Option<Vector3<f64>> = None;
-        for i in 0..planes.len() {
-            for j in (i + 1)..planes.len() {
-                let b = planes[i].cross(&planes[j]);
-                if best.map(|v| b.norm() > v.norm()).unwrap_or(true) {
-                    best = Some(b);
-                }
+    let mut planes: Vec<(usize, Vector3<f64>)> = Vec::new();
+    for (c, cam) in cams.iter().enumerate() {
+        let o = cam.center();
+        for (l, g) in cam.leds_head.iter().zip(glints[c]) {
+            if let Some(n) = g.and_then(|g| (l - o).cross(&cam.ray(g)).try_normalize(1e-12)) {
+                planes.push((c, n));
             }
         }
-        let mut b = best?.try_normalize(1e-9)?;
-        // Towards the eye: the same side as the camera's optical axis.
-        if b.dot(&(cams[c].head_from_camera.rotation * Vector3::z())) < 0.0 {
-            b = -b;
-        }
-        lines.push((o, b));
     }
-    closest_point(lines[0], lines[1])
+    loop {
+        let count = |c: usize| planes.iter().filter(|p| p.0 == c).count();
+        if count(0) < 2 || count(1) < 2 {
+            return None;
+        }
+        // Minimise the sum over planes of (n . (x - o))^2.
+        let mut a = nalgebra::Matrix3::zeros();
+        let mut b = Vector3::zeros();
+        for (c, n) in &planes {
+            a += n * n.transpose();
+            b += n * n.dot(&cams[*c].center().coords);
+        }
+        let x = Point3::from(a.try_inverse()? * b);
+        let miss_px = |&(c, n): &(usize, Vector3<f64>)| {
+            let v = x - cams[c].center();
+            n.dot(&v).abs() / v.norm() * cams[c].fx
+        };
+        let (worst, miss) = planes
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (i, miss_px(p)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))?;
+        if miss > max_residual_px && count(planes[worst].0) > 2 {
+            planes.remove(worst);
+        } else {
+            return Some(x);
+        }
+    }
 }
 
 /// Length of the shortest segment between two lines (directions need not be unit).
@@ -192,23 +205,115 @@ pub fn pupil_rays_refracted(
     pupils: [[f64; 2]; 2],
     cornea: &CorneaModel,
 ) -> Option<[(Point3<f64>, Vector3<f64>); 2]> {
-    let mut rays = Vec::new();
-    for i in 0..2 {
-        let o = cams[i].center();
-        let d = cams[i].ray(pupils[i]);
-        // Entry point on the cornea sphere.
-        let oc = o - c;
-        let b = oc.dot(&d);
-        let disc = b * b - (oc.norm_squared() - cornea.radius_m * cornea.radius_m);
-        if disc < 0.0 {
-            return None;
-        }
-        let s = o + d * (-b - disc.sqrt());
-        let n = (s - c) / cornea.radius_m;
-        let r = refract(&d, &n, 1.0 / cornea.refractive_index)?;
-        rays.push((s, r));
+    Some([
+        refracted_ray(cams[0], c, pupils[0], cornea)?,
+        refracted_ray(cams[1], c, pupils[1], cornea)?,
+    ])
+}
+
+/// The ray through pixel `px` refracted where it enters the corneal sphere about
+/// `c`: (entry point, direction inside the cornea); `None` if it misses the sphere.
+pub fn refracted_ray(
+    cam: &EyeCameraCalib,
+    c: &Point3<f64>,
+    px: [f64; 2],
+    cornea: &CorneaModel,
+) -> Option<(Point3<f64>, Vector3<f64>)> {
+    let o = cam.center();
+    let d = cam.ray(px);
+    let oc = o - c;
+    let b = oc.dot(&d);
+    let disc = b * b - (oc.norm_squared() - cornea.radius_m * cornea.radius_m);
+    if disc < 0.0 {
+        return None;
     }
-    Some([rays[0], rays[1]])
+    let s = o + d * (-b - disc.sqrt());
+    let n = (s - c) / cornea.radius_m;
+    Some((s, refract(&d, &n, 1.0 / cornea.refractive_index)?))
+}
+
+/// The pupil as a disc in 3D, free of the bias of taking the image ellipse's centre
+/// for the image of the pupil's centre (refraction magnifies the near side of the
+/// pupil more than the far side): each camera's fitted ellipse is traced back
+/// through the cornea onto the pupil's plane, a circle is fitted there, and the two
+/// cameras' circles are met as their centre rays are. Starts from `pupil`, the
+/// centre rays' meeting point.
+pub fn pupil_disc_refracted(
+    cams: [&EyeCameraCalib; 2],
+    c: &Point3<f64>,
+    ellipses: [&Ellipse; 2],
+    pupil: Point3<f64>,
+    cornea: &CorneaModel,
+) -> Option<PupilDisc> {
+    const SAMPLES: usize = 24;
+    let mut p = pupil;
+    let mut radii = [0.0; 2];
+    for _ in 0..3 {
+        let axis = (p - c).try_normalize(1e-12)?;
+        let u = axis.cross(&Vector3::z()).try_normalize(1e-9)?;
+        let v = axis.cross(&u);
+        let mut lines = Vec::with_capacity(2);
+        for k in 0..2 {
+            let e = ellipses[k];
+            let (sin, cos) = e.angle_rad.sin_cos();
+            // Points of the circle's plane, in (u, v) about p.
+            let mut pts = Vec::with_capacity(SAMPLES);
+            for j in 0..SAMPLES {
+                let t = std::f64::consts::TAU * j as f64 / SAMPLES as f64;
+                let (x, y) = (e.a * t.cos(), e.b * t.sin());
+                let px = [e.cx + x * cos - y * sin, e.cy + x * sin + y * cos];
+                let Some((s, d)) = refracted_ray(cams[k], c, px, cornea) else {
+                    continue;
+                };
+                let den = d.dot(&axis);
+                if den.abs() < 1e-9 {
+                    continue;
+                }
+                let q = s + d * ((p - s).dot(&axis) / den) - p;
+                pts.push([q.dot(&u), q.dot(&v)]);
+            }
+            let (m, r) = fit_circle(&pts)?;
+            radii[k] = r;
+            let (_, d) = refracted_ray(cams[k], c, [e.cx, e.cy], cornea)?;
+            lines.push((p + u * m[0] + v * m[1], d));
+        }
+        p = closest_point(lines[0], lines[1])?;
+    }
+    Some(PupilDisc {
+        center: p,
+        radius_m: 0.5 * (radii[0] + radii[1]),
+        radius_disagreement: (radii[0] - radii[1]).abs() / radii[0].max(radii[1]),
+    })
+}
+
+/// The pupil in 3D, from `pupil_disc_refracted`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PupilDisc {
+    pub center: Point3<f64>,
+    pub radius_m: f64,
+    /// How far the two cameras' circles differ in radius, as a share of the larger:
+    /// well under 0.02 when both ellipses fit the pupil.
+    pub radius_disagreement: f64,
+}
+
+/// Least-squares circle through points (Kasa's algebraic fit): centre and radius;
+/// `None` for fewer than three points or collinear ones.
+fn fit_circle(pts: &[[f64; 2]]) -> Option<([f64; 2], f64)> {
+    if pts.len() < 3 {
+        return None;
+    }
+    // x^2 + y^2 + D x + E y + F = 0, solved in the normal equations.
+    let mut m = nalgebra::Matrix3::zeros();
+    let mut rhs = Vector3::zeros();
+    for &[x, y] in pts {
+        let row = Vector3::new(x, y, 1.0);
+        m += row * row.transpose();
+        rhs -= row * (x * x + y * y);
+    }
+    let sol = m.try_inverse()? * rhs;
+    let centre = [-0.5 * sol.x, -0.5 * sol.y];
+    let r2 = centre[0] * centre[0] + centre[1] * centre[1] - sol.z;
+    (r2 > 0.0).then(|| (centre, r2.sqrt()))
 }
 
 /// The optical axis with refraction: from the cornea centre to the refracted

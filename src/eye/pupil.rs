@@ -327,9 +327,10 @@ fn glints(img: &Gray, m: &Moments) -> Vec<GlintObs> {
                 }
             }
             if (1..=150).contains(&area) && sw > 0.0 && stands_out(img, sx / sw, sy / sw, area) {
+                let (x, y) = refine_glint(img, sx / sw, sy / sw, area);
                 out.push(GlintObs {
-                    x: sx / sw,
-                    y: sy / sw,
+                    x,
+                    y,
                     area_px: area,
                 });
             }
@@ -342,6 +343,53 @@ fn glints(img: &Gray, m: &Moments) -> Vec<GlintObs> {
 /// least 0.2 above the median of a ring just outside it. Noise on bright skin or
 /// sclera crosses the global threshold in many small spots, each barely above its
 /// surround.
+/// A glint's sub-pixel centre: the blob found above the bright threshold holds only
+/// its few saturated pixels, so the centre is taken again over a disc 2 px wider,
+/// weighting each pixel by how far it rises above 40 % of the way from the local
+/// background (the ring's median) to the peak. The blurred flanks then count, and the
+/// background does not (eye-eval, 600 frames: median error 0.14 -> 0.07 px).
+fn refine_glint(img: &Gray, x: f64, y: f64, area: usize) -> (f64, f64) {
+    const LEVEL: f64 = 0.4;
+    let r = (area as f64 / std::f64::consts::PI).sqrt();
+    let bg = img_percentile_ring(img, [x, y], r + 2.5, r + 5.0, 0.5);
+    let win = r + 2.0;
+    let (xi, yi) = (x.round() as isize, y.round() as isize);
+    let k = win.ceil() as isize;
+    let mut peak = f64::NEG_INFINITY;
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            let (px, py) = (xi + dx, yi + dy);
+            if px >= 0 && py >= 0 && (px as usize) < img.width && (py as usize) < img.height {
+                peak = peak.max(img.at(px as usize, py as usize) as f64);
+            }
+        }
+    }
+    let level = bg + LEVEL * (peak - bg);
+    let (mut sx, mut sy, mut sw) = (0.0, 0.0, 0.0);
+    for dy in -k..=k {
+        for dx in -k..=k {
+            let (px, py) = (xi + dx, yi + dy);
+            if px < 0 || py < 0 || px as usize >= img.width || py as usize >= img.height {
+                continue;
+            }
+            if ((px as f64 - x).powi(2) + (py as f64 - y).powi(2)).sqrt() > win {
+                continue;
+            }
+            let v = img.at(px as usize, py as usize) as f64 - level;
+            if v > 0.0 {
+                sx += v * px as f64;
+                sy += v * py as f64;
+                sw += v;
+            }
+        }
+    }
+    if sw > 0.0 {
+        (sx / sw, sy / sw)
+    } else {
+        (x, y)
+    }
+}
+
 fn stands_out(img: &Gray, x: f64, y: f64, area: usize) -> bool {
     let r = (area as f64 / std::f64::consts::PI).sqrt();
     let (r0, r1) = (r + 2.5, r + 5.0);

@@ -9,8 +9,8 @@
 //! It reads images and calibrations only.
 
 use super::gaze::{
-    closest_point, cornea_center, line_gap, optical_axis_paper, pupil_rays_refracted, CorneaModel,
-    EyeCameraCalib, Kappa,
+    closest_point, cornea_center, line_gap, optical_axis_paper, pupil_disc_refracted,
+    pupil_rays_refracted, CorneaModel, EyeCameraCalib, Kappa,
 };
 use super::pupil::{GlintObs, PupilObs};
 use nalgebra::{Point3, Unit, Vector3};
@@ -50,6 +50,15 @@ pub struct TrackerCalib {
     /// observations to be taken as consistent.
     pub max_pupil_ray_gap_m: f64,
     pub pupil_depth_m: (f64, f64),
+    /// Glints smaller than this share of the median matched glint's area are taken
+    /// as part-hidden and not used (`match_glints`).
+    pub min_glint_area_ratio: f64,
+    /// The most a glint's plane may miss the cornea centre by, in pixels, before
+    /// the glint is dropped as an outlier (`cornea_center`).
+    pub max_glint_residual_px: f64,
+    /// The most the two cameras' pupil circles may differ in radius (as a share of
+    /// the larger) for one eye's refraction-mode estimate to be taken.
+    pub max_pupil_radius_disagreement: f64,
 }
 
 impl TrackerCalib {
@@ -63,6 +72,14 @@ impl TrackerCalib {
             // depths 3.7-4.6 mm about the modelled 4.2; people's range is wider.
             max_pupil_ray_gap_m: 0.0004,
             pupil_depth_m: (0.003, 0.0055),
+            // Eye-eval, 600 frames: of glints under half the median area 18 in 29 were
+            // part-hidden with centres 0.5-1.6 px off, against 20 in 3543 visible ones.
+            min_glint_area_ratio: 0.5,
+            // Visible glints' centres are within 0.5 px of the true reflection.
+            max_glint_residual_px: 0.5,
+            // Eye-eval, 2000 frames: 99 % of consistent eyes under 0.015; pupils misfitted
+            // under a lid reach 0.2.
+            max_pupil_radius_disagreement: 0.03,
         }
     }
 }
@@ -116,13 +133,16 @@ pub fn predict_glint(
 }
 
 /// Assigns detected glints to the camera's LEDs: each LED takes the nearest
-/// unclaimed glint within `tol_px` of its prediction, closest pairs first.
+/// unclaimed glint within `tol_px` of its prediction, closest pairs first. Of three
+/// or more matched, those with less than `min_area_ratio` of the median area are
+/// dropped, smallest first, while two remain.
 pub fn match_glints(
     cam: &EyeCameraCalib,
     c: &Point3<f64>,
     r: f64,
     glints: &[GlintObs],
     tol_px: f64,
+    min_area_ratio: f64,
 ) -> Vec<Option<[f64; 2]>> {
     let mut pairs = Vec::new();
     for (k, led) in cam.leds_head.iter().enumerate() {
@@ -136,15 +156,36 @@ pub fn match_glints(
         }
     }
     pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut out = vec![None; cam.leds_head.len()];
+    let mut take: Vec<Option<usize>> = vec![None; cam.leds_head.len()];
     let mut used = vec![false; glints.len()];
     for (_, k, j) in pairs {
-        if out[k].is_none() && !used[j] {
-            out[k] = Some([glints[j].x, glints[j].y]);
+        if take[k].is_none() && !used[j] {
+            take[k] = Some(j);
             used[j] = true;
         }
     }
-    out
+    // A glint much smaller than the others is part-hidden by the lid or cut by the
+    // cornea's edge, and its centre is off.
+    let mut small: Vec<(usize, usize)> = take
+        .iter()
+        .enumerate()
+        .filter_map(|(k, t)| t.map(|j| (glints[j].area_px, k)))
+        .collect();
+    small.sort_unstable();
+    if small.len() >= 3 {
+        let median = small[small.len() / 2].0 as f64;
+        let mut keep = small.len();
+        for &(area, k) in &small {
+            if keep <= 2 || area as f64 >= min_area_ratio * median {
+                break;
+            }
+            take[k] = None;
+            keep -= 1;
+        }
+    }
+    take.iter()
+        .map(|t| t.map(|j| [glints[j].x, glints[j].y]))
+        .collect()
 }
 
 /// One eye from its two cameras' pupil and glint observations; `None` when a
@@ -171,9 +212,9 @@ pub fn estimate_eye(
     let mut matched: [Vec<Option<[f64; 2]>>; 2] = [Vec::new(), Vec::new()];
     for tol in [30.0, 6.0] {
         for i in 0..2 {
-            matched[i] = match_glints(cams[i], &c, r, &obs[i].glints, tol);
+            matched[i] = match_glints(cams[i], &c, r, &obs[i].glints, tol, tc.min_glint_area_ratio);
         }
-        c = cornea_center(cams, [&matched[0], &matched[1]])?;
+        c = cornea_center(cams, [&matched[0], &matched[1]], tc.max_glint_residual_px)?;
     }
     // The four observations must agree on one eye: the two pupil rays, refracted into
     // the cornea found from the glints, meet near each other about the pupil's depth in
@@ -189,7 +230,15 @@ pub fn estimate_eye(
         return None;
     }
     let optical = match mode {
-        GazeMode::Refraction => Unit::try_new(pupil - c, 1e-9)?,
+        GazeMode::Refraction => {
+            // Traced back onto the pupil's plane, the two ellipses must be one circle: an
+            // ellipse fitted to a lid-cut arc gives a circle of another size.
+            let disc = pupil_disc_refracted(cams, &c, [e0, e1], pupil, &tc.cornea)?;
+            if disc.radius_disagreement > tc.max_pupil_radius_disagreement {
+                return None;
+            }
+            Unit::try_new(disc.center - c, 1e-9)?
+        }
         GazeMode::Paper => {
             // Per camera the glint of the LED nearest to it (the paper's single glint).
             let mut g = [[0.0; 2]; 2];
@@ -460,11 +509,44 @@ mod tests {
             obs(p[0][0] + 12.0, p[0][1] + 3.0),
             obs(p[0][0] - 0.5, p[0][1] + 0.5),
         ];
-        let m = match_glints(&c, &centre, 0.0078, &glints, 6.0);
+        let m = match_glints(&c, &centre, 0.0078, &glints, 6.0, 0.5);
         assert_eq!(m[0], Some([p[0][0] - 0.5, p[0][1] + 0.5]));
         assert_eq!(m[1], Some([p[1][0] + 1.0, p[1][1]]));
-        let none = match_glints(&c, &centre, 0.0078, &glints[1..2], 6.0);
+        let none = match_glints(&c, &centre, 0.0078, &glints[1..2], 6.0, 0.5);
         assert_eq!(none, vec![None, None]);
+    }
+
+    #[test]
+    fn a_part_hidden_glint_is_not_matched() {
+        let mut c = cam();
+        c.leds_head = (0..4)
+            .map(|k| Point3::new(-0.015 + 0.01 * k as f64, 0.005 * (k % 2) as f64, 0.0))
+            .collect();
+        let centre = Point3::new(0.0, 0.0, 0.04);
+        let glints: Vec<GlintObs> = c
+            .leds_head
+            .iter()
+            .zip([9, 8, 2, 10])
+            .map(|(l, area_px)| {
+                let p = predict_glint(&c, l, &centre, 0.0078).unwrap();
+                GlintObs {
+                    x: p[0],
+                    y: p[1],
+                    area_px,
+                }
+            })
+            .collect();
+        let m = match_glints(&c, &centre, 0.0078, &glints, 6.0, 0.5);
+        assert_eq!(
+            m.iter().map(Option::is_some).collect::<Vec<_>>(),
+            [true, true, false, true]
+        );
+        // Never fewer than two, the smallest going first.
+        let m = match_glints(&c, &centre, 0.0078, &glints, 6.0, 2.0);
+        assert_eq!(
+            m.iter().map(Option::is_some).collect::<Vec<_>>(),
+            [true, false, false, true]
+        );
     }
 
     fn ray(yaw_deg: f64) -> GazeRay {
