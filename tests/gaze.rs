@@ -75,7 +75,9 @@ fn optical_axis_and_cornea_centre_from_two_cameras() {
                         .acos()
                         .to_degrees(),
                 );
-                if let Some(c) = cornea_center([&calibs[0], &calibs[1]], [&all[0], &all[1]], 0.5) {
+                if let Some((c, _)) =
+                    cornea_center([&calibs[0], &calibs[1]], [&all[0], &all[1]], 0.5)
+                {
                     cornea_err.push((c - eye.cornea_center()).norm() * 1e3);
                     let a = optical_axis_through_cornea([&calibs[0], &calibs[1]], &c, pupils)
                         .expect("axis");
@@ -269,10 +271,13 @@ fn the_cornea_centre_drops_a_glint_whose_plane_misses_it() {
     let g = moved[1][k].expect("seen");
     moved[1][k] = Some([g[0] + 2.5, g[1] - 2.0]);
     let err = |glints: &[Vec<Option<[f64; 2]>>], max_px: f64| {
-        let c = cornea_center(calibs, [&glints[0], &glints[1]], max_px).expect("centre");
-        (c - eye.cornea_center()).norm() * 1e3
+        let (c, dropped) = cornea_center(calibs, [&glints[0], &glints[1]], max_px).expect("centre");
+        ((c - eye.cornea_center()).norm() * 1e3, dropped)
     };
-    let (exact, kept, dropped) = (err(&seen, 0.5), err(&moved, 1e9), err(&moved, 0.5));
+    let ((exact, none), (kept, _), (dropped, which)) =
+        (err(&seen, 0.5), err(&moved, 1e9), err(&moved, 0.5));
+    assert!(none.is_empty(), "exact glints dropped: {none:?}");
+    assert_eq!(which, vec![(1, k)], "the moved glint is the one dropped");
     eprintln!("cornea centre error: exact glints {exact:.4} mm, one moved and kept {kept:.4}, dropped {dropped:.4}");
     assert!(exact < 1e-3, "exact glints give {exact} mm");
     assert!(

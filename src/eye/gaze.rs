@@ -1,9 +1,10 @@
 //! 3D eye geometry from two calibrated near-eye cameras: the optical axis
 //! as the paper computes it (equations 1-3: back-projected pupil and glint
 //! rays span a plane per camera through the optical axis, refraction
-//! ignored; the axis is n1 x n2), and the cornea centre from the glint rays
-//! (Guestrin and Eizenman 2006: with two LEDs the centre lies on a line
-//! through each camera; two cameras intersect those lines).
+//! ignored; the axis is n1 x n2), the cornea centre from the glint rays
+//! (Guestrin and Eizenman 2006: each glint's plane through its camera and LED
+//! holds the centre; all planes of both cameras meet there in least squares),
+//! and the pupil as a disc traced back through the cornea.
 
 use crate::eye::ellipse::Ellipse;
 use crate::math::Pose;
@@ -53,29 +54,36 @@ pub fn optical_axis_paper(
     Some(if a.x < 0.0 { -a } else { a })
 }
 
+/// A glint by its camera (0 or 1) and LED index.
+pub type GlintId = (usize, usize);
+
 /// The cornea centre from glints of at least two LEDs in each of two cameras
 /// (Guestrin and Eizenman 2006). Each glint's LED, its camera and its back-projected
 /// ray span a plane through the centre of a spherical cornea: n = (l - o) x u. The
 /// centre is the point nearest all planes of both cameras in least squares. A glint
 /// whose plane misses that point by more than `max_residual_px` (the miss over the
-/// distance to the camera, in pixels of that camera) is dropped, worst first, while
-/// its camera keeps two, and the centre is solved again: a reflection cut by the
-/// lid or the cornea's edge, or a stray one taken for an LED's, has its centre
-/// moved. `glints[c][k]` is the image of LED k of camera `c`'s calibration, where seen.
+/// distance to the camera, in pixels of that camera) is dropped, the worst of those
+/// whose camera has more than two first, and the centre solved again: a reflection
+/// cut by the lid or the cornea's edge, or a stray one taken for an LED's, has its
+/// centre moved. `glints[c][k]` is the image of LED k of camera `c`'s calibration,
+/// where seen. Returns the centre and the (camera, LED) pairs dropped; `None` with
+/// fewer than two glints in a camera or planes that do not fix a point.
 pub fn cornea_center(
     cams: [&EyeCameraCalib; 2],
     glints: [&[Option<[f64; 2]>]; 2],
     max_residual_px: f64,
-) -> Option<Point3<f64>> {
-    let mut planes: Vec<(usize, Vector3<f64>)> = Vec::new();
+) -> Option<(Point3<f64>, Vec<GlintId>)> {
+    // (camera, LED, unit normal)
+    let mut planes: Vec<(usize, usize, Vector3<f64>)> = Vec::new();
     for (c, cam) in cams.iter().enumerate() {
         let o = cam.center();
-        for (l, g) in cam.leds_head.iter().zip(glints[c]) {
+        for (k, (l, g)) in cam.leds_head.iter().zip(glints[c]).enumerate() {
             if let Some(n) = g.and_then(|g| (l - o).cross(&cam.ray(g)).try_normalize(1e-12)) {
-                planes.push((c, n));
+                planes.push((c, k, n));
             }
         }
     }
+    let mut dropped = Vec::new();
     loop {
         let count = |c: usize| planes.iter().filter(|p| p.0 == c).count();
         if count(0) < 2 || count(1) < 2 {
@@ -84,24 +92,32 @@ pub fn cornea_center(
         // Minimise the sum over planes of (n . (x - o))^2.
         let mut a = nalgebra::Matrix3::zeros();
         let mut b = Vector3::zeros();
-        for (c, n) in &planes {
+        for (c, _, n) in &planes {
             a += n * n.transpose();
             b += n * n.dot(&cams[*c].center().coords);
         }
+        // Nearly parallel planes leave the point along their line unfixed.
+        let eig = a.symmetric_eigenvalues();
+        if eig.min() < 1e-6 * eig.max() {
+            return None;
+        }
         let x = Point3::from(a.try_inverse()? * b);
-        let miss_px = |&(c, n): &(usize, Vector3<f64>)| {
+        let miss_px = |&(c, _, n): &(usize, usize, Vector3<f64>)| {
             let v = x - cams[c].center();
             n.dot(&v).abs() / v.norm() * cams[c].fx
         };
-        let (worst, miss) = planes
+        let worst = planes
             .iter()
             .enumerate()
+            .filter(|(_, p)| count(p.0) > 2)
             .map(|(i, p)| (i, miss_px(p)))
-            .max_by(|a, b| a.1.total_cmp(&b.1))?;
-        if miss > max_residual_px && count(planes[worst].0) > 2 {
-            planes.remove(worst);
-        } else {
-            return Some(x);
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        match worst {
+            Some((i, miss)) if miss > max_residual_px => {
+                let (c, k, _) = planes.remove(i);
+                dropped.push((c, k));
+            }
+            _ => return Some((x, dropped)),
         }
     }
 }

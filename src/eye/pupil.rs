@@ -339,12 +339,9 @@ fn glints(img: &Gray, m: &Moments) -> Vec<GlintObs> {
     out
 }
 
-/// Whether the blob at (`x`, `y`) of `area` pixels is a specular spot: its peak at
-/// least 0.2 above the median of a ring just outside it. Noise on bright skin or
-/// sclera crosses the global threshold in many small spots, each barely above its
-/// surround.
 /// A glint's sub-pixel centre: the blob found above the bright threshold holds only
-/// its few saturated pixels, so the centre is taken again over a disc 2 px wider,
+/// its few saturated pixels, so the centre is taken again over a disc of 2 px more
+/// radius,
 /// weighting each pixel by how far it rises above 40 % of the way from the local
 /// background (the ring's median) to the peak. The blurred flanks then count, and the
 /// background does not (eye-eval, 600 frames: median error 0.14 -> 0.07 px).
@@ -390,6 +387,10 @@ fn refine_glint(img: &Gray, x: f64, y: f64, area: usize) -> (f64, f64) {
     }
 }
 
+/// Whether the blob at (`x`, `y`) of `area` pixels is a specular spot: its peak at
+/// least 0.2 above the median of a ring just outside it. Noise on bright skin or
+/// sclera crosses the global threshold in many small spots, each barely above its
+/// surround.
 fn stands_out(img: &Gray, x: f64, y: f64, area: usize) -> bool {
     let r = (area as f64 / std::f64::consts::PI).sqrt();
     let (r0, r1) = (r + 2.5, r + 5.0);

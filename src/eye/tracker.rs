@@ -2,7 +2,7 @@
 //! the glints matched to the LEDs that made them (predicted as reflections on
 //! the corneal sphere and refined), the cornea centre from the glint rays, the
 //! optical axis (the paper's refraction-free planes, or ours through the
-//! refracted pupil centre), the visual axis through the user's calibrated
+//! pupil disc traced back through the cornea), the visual axis through the user's calibrated
 //! kappa; both eyes combined with their confidences. A fixation filter turns
 //! the stream of rays into dwell-confirmed fixations and rides out blinks.
 //!
@@ -72,8 +72,8 @@ impl TrackerCalib {
             // depths 3.7-4.6 mm about the modelled 4.2; people's range is wider.
             max_pupil_ray_gap_m: 0.0004,
             pupil_depth_m: (0.003, 0.0055),
-            // Eye-eval, 600 frames: of glints under half the median area 18 in 29 were
-            // part-hidden with centres 0.5-1.6 px off, against 20 in 3543 visible ones.
+            // Eye-eval, 600 frames: 18 of 29 part-hidden glints (centres 0.5-1.6 px off)
+            // were under half the median area, against 20 of 3543 visible ones.
             min_glint_area_ratio: 0.5,
             // Visible glints' centres are within 0.5 px of the true reflection.
             max_glint_residual_px: 0.5,
@@ -189,7 +189,9 @@ pub fn match_glints(
 }
 
 /// One eye from its two cameras' pupil and glint observations; `None` when a
-/// camera saw no pupil (blink) or the glints do not fix the cornea.
+/// camera saw no pupil (blink), the glints do not fix the cornea, or the
+/// observations disagree (the refracted pupil rays miss each other or meet at an
+/// implausible depth, or, with refraction, the two pupil circles differ in size).
 pub fn estimate_eye(
     calib: &EyeCalib,
     tc: &TrackerCalib,
@@ -214,7 +216,12 @@ pub fn estimate_eye(
         for i in 0..2 {
             matched[i] = match_glints(cams[i], &c, r, &obs[i].glints, tol, tc.min_glint_area_ratio);
         }
-        c = cornea_center(cams, [&matched[0], &matched[1]], tc.max_glint_residual_px)?;
+        let (centre, dropped) =
+            cornea_center(cams, [&matched[0], &matched[1]], tc.max_glint_residual_px)?;
+        for (cam, led) in dropped {
+            matched[cam][led] = None;
+        }
+        c = centre;
     }
     // The four observations must agree on one eye: the two pupil rays, refracted into
     // the cornea found from the glints, meet near each other about the pupil's depth in
