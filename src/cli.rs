@@ -287,9 +287,9 @@ enum Command {
         split: String,
         #[arg(long)]
         json: Option<PathBuf>,
-        /// Crop side in pixels.
-        #[arg(long, default_value_t = 224)]
-        size: usize,
+        /// Crop side in pixels [default: the side the model was trained at, else 224].
+        #[arg(long)]
+        size: Option<usize>,
     },
     /// Benchmarks.
     Bench {
@@ -682,6 +682,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 bail!("--scale {scale}: must be in [0.1, 4]");
             }
             cfg.input_scale = scale;
+            cfg.crop_px = Some(size);
             if batch == 0 || steps == 0 {
                 bail!("--batch and --steps must be at least 1");
             }
@@ -757,6 +758,11 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             };
             let dev = candle_core::Device::Cpu;
             let m = crate::grasp::GraspFormer::load(&model, &dev)?;
+            let size = size.or(m.config.crop_px).unwrap_or(224);
+            let multiple = m.config.size_multiple();
+            if !(16..=1024).contains(&size) || !size.is_multiple_of(multiple) {
+                bail!("--size {size}: must be a multiple of {multiple} in [16, 1024]");
+            }
             let ds = Dataset::open(&data)?;
             let (_, val) = ds.split(split);
             if val.is_empty() {

@@ -140,6 +140,8 @@ pub struct PipelineConfig {
     pub cloud_stride: usize,
     pub pupil: PupilConfig,
     pub fusion: FusionConfig,
+    /// The crop's side for models that do not record the one they were trained at
+    /// (`GraspFormerConfig::crop_px`).
     pub crop_px: usize,
     /// Where the grasp view shows no grasp above threshold on the gazed surface, take it
     /// again with the camera turned a quarter turn about its axis, then the other way
@@ -686,12 +688,13 @@ impl<'m> Pipeline<'m> {
         let p = Instant::now();
         // Its half side in image pixels, at the zoom the model was trained at.
         let scale = self.model.config.input_scale;
-        let half = (self.cfg.crop_px as f64 / 2.0 / scale)
+        let side = self.model.config.crop_px.unwrap_or(self.cfg.crop_px);
+        let half = (side as f64 / 2.0 / scale)
             .min(frame.width as f64 / 2.0)
             .min(frame.height as f64 / 2.0);
         let cx = u.round().clamp(half, frame.width as f64 - half);
         let cy = v.round().clamp(half, frame.height as f64 - half);
-        let spec = CropSpec::centred(cx, cy, self.cfg.crop_px).zoomed(scale);
+        let spec = CropSpec::centred(cx, cy, side).zoomed(scale);
         let image = (
             frame.width,
             frame.height,

@@ -95,7 +95,7 @@ fn dataset_train_and_eval_end_to_end() {
         "--batch",
         "1",
         "--size",
-        "64",
+        "96",
         "--resume",
     ]);
     assert_eq!(code, 0, "{err}");
@@ -112,8 +112,6 @@ fn dataset_train_and_eval_end_to_end() {
         m,
         "--split",
         "image",
-        "--size",
-        "64",
         "--json",
         json.to_str().unwrap(),
     ]);
@@ -122,6 +120,11 @@ fn dataset_train_and_eval_end_to_end() {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["images"].as_u64(), Some(2));
+    // The model records the crops it was last trained on, and grasp-eval takes them.
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(config_path(&model)).unwrap()).unwrap();
+    assert_eq!(cfg["crop_px"].as_u64(), Some(96));
+    assert_eq!(v["crop_px"].as_u64(), Some(96));
     let top1 = v["accuracy_top1"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&top1));
     // The run's log records the steps, the config and the losses.
@@ -265,6 +268,14 @@ fn cli_rejects_bad_flags() {
         &["train", "--data", o, "--config", invalid.to_str().unwrap()],
         &["invalid.json", "num_heads[2]"],
     );
+    c.num_heads[2] = 4;
+    c.crop_px = Some(100);
+    std::fs::write(&invalid, serde_json::to_string(&c).unwrap()).unwrap();
+    fails_with(
+        &["train", "--data", o, "--config", invalid.to_str().unwrap()],
+        &["invalid.json", "crop_px 100"],
+    );
+    fails_with(&["grasp-eval", "--data", o, "--size", "8"], &["--size 8"]);
     for bad in ["1,x,1", "1,-1,1", "0,0,0", "1,1"] {
         fails_with(
             &["train", "--data", o, "--loss-weights", bad],

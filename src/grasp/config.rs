@@ -77,6 +77,11 @@ pub struct GraspFormerConfig {
     /// from the first step (models trained before it have none).
     #[serde(default)]
     pub decoder_norm: bool,
+    /// Side of the square crops the model was trained on (pixels), and so the side the
+    /// pipeline and `grasp-eval` crop at; `None` in models from before it was recorded,
+    /// which take the pipeline's `crop_px` (224).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop_px: Option<usize>,
 }
 
 fn unit_scale() -> f64 {
@@ -110,6 +115,7 @@ impl GraspFormerConfig {
             head_dim,
             input_scale: 1.0,
             decoder_norm: true,
+            crop_px: None,
         })
     }
 
@@ -148,6 +154,14 @@ impl GraspFormerConfig {
         }
         if self.decoder_dim == 0 || self.head_dim == 0 {
             return Err("decoder_dim and head_dim must be positive".into());
+        }
+        if let Some(px) = self.crop_px {
+            if !(16..=1024).contains(&px) || !px.is_multiple_of(self.size_multiple()) {
+                return Err(format!(
+                    "crop_px {px} must be a multiple of {} in [16, 1024]",
+                    self.size_multiple()
+                ));
+            }
         }
         Ok(())
     }

@@ -20,6 +20,8 @@ pub struct EvalReport {
     /// Images without a labelled grasp (not scored).
     pub skipped: usize,
     pub ms_per_image: f64,
+    /// The crops' side (pixels).
+    pub crop_px: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -118,5 +120,6 @@ pub fn evaluate(
         images: n,
         skipped,
         ms_per_image: if n == 0 { 0.0 } else { 1e3 * secs / n as f64 },
+        crop_px: size,
     })
 }

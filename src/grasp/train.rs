@@ -226,7 +226,9 @@ pub fn train(
     if resume {
         let lp = log_path(out);
         if out.exists() && lp.exists() {
-            let saved = super::graspformer::load_config(out)?;
+            let mut saved = super::graspformer::load_config(out)?;
+            // A resumed run may take other crops; the model records the last.
+            saved.crop_px = config.crop_px;
             anyhow::ensure!(
                 &saved == config,
                 "{}: the checkpoint's config ({}) differs from --config {}",
@@ -395,6 +397,7 @@ mod tests {
             head_dim: 4,
             input_scale: 1.0,
             decoder_norm: true,
+            crop_px: None,
         };
         let dev = Device::Cpu;
         let varmap = VarMap::new();
