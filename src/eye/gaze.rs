@@ -262,6 +262,23 @@ pub fn pupil_disc_refracted(
     cornea: &CorneaModel,
 ) -> Option<PupilDisc> {
     const SAMPLES: usize = 24;
+    // Per camera the outline's and the centre's rays inside the cornea; only the plane
+    // they are cut by changes from one round to the next.
+    let mut outline: [Vec<(Point3<f64>, Vector3<f64>)>; 2] = [Vec::new(), Vec::new()];
+    let mut centre_dir = [Vector3::zeros(); 2];
+    for k in 0..2 {
+        let e = ellipses[k];
+        let (sin, cos) = e.angle_rad.sin_cos();
+        outline[k] = (0..SAMPLES)
+            .filter_map(|j| {
+                let t = std::f64::consts::TAU * j as f64 / SAMPLES as f64;
+                let (x, y) = (e.a * t.cos(), e.b * t.sin());
+                let px = [e.cx + x * cos - y * sin, e.cy + x * sin + y * cos];
+                refracted_ray(cams[k], c, px, cornea)
+            })
+            .collect();
+        centre_dir[k] = refracted_ray(cams[k], c, [e.cx, e.cy], cornea)?.1;
+    }
     let mut p = pupil;
     let mut radii = [0.0; 2];
     for _ in 0..3 {
@@ -270,17 +287,9 @@ pub fn pupil_disc_refracted(
         let v = axis.cross(&u);
         let mut lines = Vec::with_capacity(2);
         for k in 0..2 {
-            let e = ellipses[k];
-            let (sin, cos) = e.angle_rad.sin_cos();
             // Points of the circle's plane, in (u, v) about p.
             let mut pts = Vec::with_capacity(SAMPLES);
-            for j in 0..SAMPLES {
-                let t = std::f64::consts::TAU * j as f64 / SAMPLES as f64;
-                let (x, y) = (e.a * t.cos(), e.b * t.sin());
-                let px = [e.cx + x * cos - y * sin, e.cy + x * sin + y * cos];
-                let Some((s, d)) = refracted_ray(cams[k], c, px, cornea) else {
-                    continue;
-                };
+            for &(s, d) in &outline[k] {
                 let den = d.dot(&axis);
                 if den.abs() < 1e-9 {
                     continue;
@@ -290,8 +299,7 @@ pub fn pupil_disc_refracted(
             }
             let (m, r) = fit_circle(&pts)?;
             radii[k] = r;
-            let (_, d) = refracted_ray(cams[k], c, [e.cx, e.cy], cornea)?;
-            lines.push((p + u * m[0] + v * m[1], d));
+            lines.push((p + u * m[0] + v * m[1], centre_dir[k]));
         }
         p = closest_point(lines[0], lines[1])?;
     }

@@ -326,8 +326,16 @@ fn glints(img: &Gray, m: &Moments) -> Vec<GlintObs> {
                     break;
                 }
             }
-            if (1..=150).contains(&area) && sw > 0.0 && stands_out(img, sx / sw, sy / sw, area) {
-                let (x, y) = refine_glint(img, sx / sw, sy / sw, area);
+            if !(1..=150).contains(&area) || sw <= 0.0 {
+                continue;
+            }
+            // A specular spot stands at least 0.2 above the median of a ring just outside
+            // it: noise on bright skin or sclera crosses the global threshold in many small
+            // spots, each barely above its surround.
+            let (cx, cy) = (sx / sw, sy / sw);
+            let (peak, bg) = surround(img, cx, cy, area);
+            if peak - bg >= 0.2 {
+                let (x, y) = refine_glint(img, cx, cy, area, peak, bg);
                 out.push(GlintObs {
                     x,
                     y,
@@ -341,26 +349,15 @@ fn glints(img: &Gray, m: &Moments) -> Vec<GlintObs> {
 
 /// A glint's sub-pixel centre: the blob found above the bright threshold holds only
 /// its few saturated pixels, so the centre is taken again over a disc of 2 px more
-/// radius,
-/// weighting each pixel by how far it rises above 40 % of the way from the local
-/// background (the ring's median) to the peak. The blurred flanks then count, and the
-/// background does not (eye-eval, 600 frames: median error 0.14 -> 0.07 px).
-fn refine_glint(img: &Gray, x: f64, y: f64, area: usize) -> (f64, f64) {
+/// radius, weighting each pixel by how far it rises above 40 % of the way from the
+/// local background `bg` to the `peak` (from `surround`). The blurred flanks then
+/// count, and the background does not (eye-eval, 600 frames: median error 0.14 ->
+/// 0.07 px).
+fn refine_glint(img: &Gray, x: f64, y: f64, area: usize, peak: f64, bg: f64) -> (f64, f64) {
     const LEVEL: f64 = 0.4;
-    let r = (area as f64 / std::f64::consts::PI).sqrt();
-    let bg = img_percentile_ring(img, [x, y], r + 2.5, r + 5.0, 0.5);
-    let win = r + 2.0;
+    let win = (area as f64 / std::f64::consts::PI).sqrt() + 2.0;
     let (xi, yi) = (x.round() as isize, y.round() as isize);
     let k = win.ceil() as isize;
-    let mut peak = f64::NEG_INFINITY;
-    for dy in -1..=1 {
-        for dx in -1..=1 {
-            let (px, py) = (xi + dx, yi + dy);
-            if px >= 0 && py >= 0 && (px as usize) < img.width && (py as usize) < img.height {
-                peak = peak.max(img.at(px as usize, py as usize) as f64);
-            }
-        }
-    }
     let level = bg + LEVEL * (peak - bg);
     let (mut sx, mut sy, mut sw) = (0.0, 0.0, 0.0);
     for dy in -k..=k {
@@ -369,7 +366,7 @@ fn refine_glint(img: &Gray, x: f64, y: f64, area: usize) -> (f64, f64) {
             if px < 0 || py < 0 || px as usize >= img.width || py as usize >= img.height {
                 continue;
             }
-            if ((px as f64 - x).powi(2) + (py as f64 - y).powi(2)).sqrt() > win {
+            if (px as f64 - x).hypot(py as f64 - y) > win {
                 continue;
             }
             let v = img.at(px as usize, py as usize) as f64 - level;
@@ -387,27 +384,24 @@ fn refine_glint(img: &Gray, x: f64, y: f64, area: usize) -> (f64, f64) {
     }
 }
 
-/// Whether the blob at (`x`, `y`) of `area` pixels is a specular spot: its peak at
-/// least 0.2 above the median of a ring just outside it. Noise on bright skin or
-/// sclera crosses the global threshold in many small spots, each barely above its
-/// surround.
-fn stands_out(img: &Gray, x: f64, y: f64, area: usize) -> bool {
+/// The blob at (`x`, `y`) of `area` pixels against its surround: the brightest
+/// pixel of the 3x3 about it and the median of a ring just outside it.
+fn surround(img: &Gray, x: f64, y: f64, area: usize) -> (f64, f64) {
     let r = (area as f64 / std::f64::consts::PI).sqrt();
-    let (r0, r1) = (r + 2.5, r + 5.0);
-    let peak = {
-        let (xi, yi) = (x.round() as isize, y.round() as isize);
-        let mut m = f32::NEG_INFINITY;
-        for dy in -1..=1 {
-            for dx in -1..=1 {
-                let (px, py) = (xi + dx, yi + dy);
-                if px >= 0 && py >= 0 && (px as usize) < img.width && (py as usize) < img.height {
-                    m = m.max(img.at(px as usize, py as usize));
-                }
+    let (xi, yi) = (x.round() as isize, y.round() as isize);
+    let mut peak = f32::NEG_INFINITY;
+    for dy in -1..=1 {
+        for dx in -1..=1 {
+            let (px, py) = (xi + dx, yi + dy);
+            if px >= 0 && py >= 0 && (px as usize) < img.width && (py as usize) < img.height {
+                peak = peak.max(img.at(px as usize, py as usize));
             }
         }
-        m as f64
-    };
-    peak - img_percentile_ring(img, [x, y], r0, r1, 0.5) >= 0.2
+    }
+    (
+        peak as f64,
+        img_percentile_ring(img, [x, y], r + 2.5, r + 5.0, 0.5),
+    )
 }
 
 /// The radial symmetry transform's six radii, in pixels of the image downscaled by
