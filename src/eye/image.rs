@@ -34,6 +34,15 @@ impl Gray {
         })
     }
 
+    /// A black image of any size (the filters' buffers; no size check).
+    pub fn zeros(width: usize, height: usize) -> Self {
+        Gray {
+            width,
+            height,
+            data: vec![0.0; width * height],
+        }
+    }
+
     pub fn from_u8(width: usize, height: usize, px: &[u8]) -> Result<Self, ImageError> {
         Self::new(
             width,
@@ -79,14 +88,37 @@ impl Gray {
     /// [`Gray::downscale`] and the whole image's [`Moments`], in one pass over it (the
     /// tracker needs both, and a 400x400 frame is read from memory once).
     pub fn downscale_with_moments(&self, f: usize) -> (Gray, Moments) {
+        let (small, moments, _) = self.downscale_with_moments_rows(f);
+        (small, moments)
+    }
+
+    /// [`Gray::downscale_with_moments`] and each row's largest value, from the same pass
+    /// (the glint search then reads only the rows that reach its threshold).
+    pub fn downscale_with_moments_rows(&self, f: usize) -> (Gray, Moments, Vec<f32>) {
         crate::wide::with_avx2(
             #[inline(always)]
             || self.downscale_with_moments_impl(f),
         )
     }
 
+    /// The pixels of the box `[x0, x1) x [y0, y1)` (clamped to the image) as an image
+    /// of their own.
+    pub fn crop(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Gray {
+        let (x1, y1) = (x1.min(self.width), y1.min(self.height));
+        let (x0, y0) = (x0.min(x1), y0.min(y1));
+        let mut data = Vec::with_capacity((x1 - x0) * (y1 - y0));
+        for y in y0..y1 {
+            data.extend_from_slice(&self.data[y * self.width + x0..y * self.width + x1]);
+        }
+        Gray {
+            width: x1 - x0,
+            height: y1 - y0,
+            data,
+        }
+    }
+
     #[inline(always)]
-    fn downscale_with_moments_impl(&self, f: usize) -> (Gray, Moments) {
+    fn downscale_with_moments_impl(&self, f: usize) -> (Gray, Moments, Vec<f32>) {
         let f = f.max(1);
         let (w, h) = (self.width, self.height);
         let (sw, sh) = (w / f, h / f);
@@ -95,10 +127,12 @@ impl Gray {
         let mut acc = vec![0.0f32; w];
         let mut lanes = Lanes::default();
         let (mut s1, mut s2) = (0.0f64, 0.0f64);
+        let mut row_max = Vec::with_capacity(h);
         for (y, row) in self.data.chunks_exact(w).enumerate() {
-            let (a, b) = lanes.add_row(row);
+            let (a, b, top) = lanes.add_row(row);
             s1 += a;
             s2 += b;
+            row_max.push(top);
             if y >= sh * f {
                 continue;
             }
@@ -111,8 +145,15 @@ impl Gray {
             }
             if y % f == f - 1 {
                 let out = &mut data[(y / f) * sw..(y / f + 1) * sw];
-                for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
-                    *d = c.iter().sum::<f32>() * norm;
+                if f == 4 {
+                    // The tracker's factor, unrolled so that it vectorises.
+                    for (d, c) in out.iter_mut().zip(acc.chunks_exact(4)) {
+                        *d = (c[0] + c[1] + c[2] + c[3]) * norm;
+                    }
+                } else {
+                    for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
+                        *d = c.iter().sum::<f32>() * norm;
+                    }
                 }
             }
         }
@@ -138,15 +179,7 @@ impl Gray {
             height: sh,
             data,
         };
-        (small, moments)
-    }
-
-    /// The mean of the `f` x `f` block that is pixel `(x, y)` of [`Gray::downscale`].
-    pub fn block_mean(&self, f: usize, x: usize, y: usize) -> f32 {
-        let f = f.max(1);
-        let rows = self.data[y * f * self.width..].chunks(self.width).take(f);
-        let s: f32 = rows.map(|r| r[x * f..x * f + f].iter().sum::<f32>()).sum();
-        s / (f * f) as f32
+        (small, moments, row_max)
     }
 
     /// Separable Gaussian blur.
@@ -158,11 +191,7 @@ impl Gray {
     /// same there as [`Gray::blur`] of the whole image, and zero outside it: the tracker
     /// needs it only around the pupil.
     pub fn blur_box(&self, sigma: f64, x0: usize, y0: usize, x1: usize, y1: usize) -> Gray {
-        let mut out = Gray {
-            width: self.width,
-            height: self.height,
-            data: vec![0.0; self.data.len()],
-        };
+        let mut out = Gray::zeros(self.width, self.height);
         self.blur_box_into(sigma, [x0, y0, x1, y1], &mut out);
         out
     }
@@ -202,11 +231,15 @@ impl Gray {
             return;
         }
         let bw = x1 - x0;
-        // Rows (those the columns will read too), each padded with its edge values, the
-        // taps accumulated over the whole row so that the loop vectorises.
+        // Sixteen outputs at a time, their sums over the taps held in registers (the taps
+        // in order, as a plain sum would take them); rows padded to a whole number of
+        // such blocks.
+        const L: usize = 16;
+        let bwp = bw.div_ceil(L) * L;
+        // Rows (those the columns will read too), each padded with its edge values.
         let (ty0, ty1) = (y0.saturating_sub(r), (y1 + r).min(h));
-        let mut tmp = vec![0.0f32; (ty1 - ty0) * bw];
-        let mut padded = vec![0.0f32; bw + 2 * r];
+        let mut tmp = vec![0.0f32; (ty1 - ty0) * bwp];
+        let mut padded = vec![0.0f32; bwp + 2 * r];
         for y in ty0..ty1 {
             let row = &self.data[y * w..(y + 1) * w];
             // Source columns x0 - r .. x1 + r, edge values beyond the image.
@@ -215,22 +248,34 @@ impl Gray {
             padded[..lead].fill(row[0]);
             padded[lead..lead + (sx1 - sx0)].copy_from_slice(&row[sx0..sx1]);
             padded[lead + (sx1 - sx0)..].fill(row[w - 1]);
-            let o = &mut tmp[(y - ty0) * bw..(y - ty0 + 1) * bw];
-            for (j, &kv) in k.iter().enumerate() {
-                for (a, b) in o.iter_mut().zip(&padded[j..j + bw]) {
-                    *a += kv * b;
+            let o = &mut tmp[(y - ty0) * bwp..(y - ty0 + 1) * bwp];
+            for (c, block) in o.chunks_exact_mut(L).enumerate() {
+                let mut acc = [0.0f32; L];
+                for (j, &kv) in k.iter().enumerate() {
+                    let src = &padded[c * L + j..c * L + j + L];
+                    for (a, &b) in acc.iter_mut().zip(src) {
+                        *a += kv * b;
+                    }
                 }
+                block.copy_from_slice(&acc);
             }
         }
-        // Columns: each output row accumulates whole rows (edge rows repeated).
+        // Columns: each output row sums whole rows (edge rows repeated).
+        let mut rows = vec![0usize; k.len()];
         for y in y0..y1 {
+            for (j, row) in rows.iter_mut().enumerate() {
+                *row = ((y + j).saturating_sub(r).min(h - 1) - ty0) * bwp;
+            }
             let o = &mut out.data[y * w + x0..y * w + x1];
-            o.fill(0.0);
-            for (j, &kv) in k.iter().enumerate() {
-                let yy = (y + j).saturating_sub(r).min(h - 1);
-                for (a, b) in o.iter_mut().zip(&tmp[(yy - ty0) * bw..(yy - ty0 + 1) * bw]) {
-                    *a += kv * b;
+            for (c, block) in o.chunks_mut(L).enumerate() {
+                let mut acc = [0.0f32; L];
+                for (&kv, &row) in k.iter().zip(&rows) {
+                    let src = &tmp[row + c * L..row + c * L + L];
+                    for (a, &b) in acc.iter_mut().zip(src) {
+                        *a += kv * b;
+                    }
                 }
+                block.copy_from_slice(&acc[..block.len()]);
             }
         }
     }
@@ -309,10 +354,10 @@ impl Default for Lanes {
 
 impl Lanes {
     /// Takes in a row's minimum and maximum and returns its sum and sum of squares (in
-    /// `f64`, so that a whole image's sums keep their precision). Not inlined: inside a
-    /// larger loop the compiler stopped vectorising it.
+    /// `f64`, so that a whole image's sums keep their precision) and its maximum. Not
+    /// inlined: inside a larger loop the compiler stopped vectorising it.
     #[inline(never)]
-    fn add_row(&mut self, row: &[f32]) -> (f64, f64) {
+    fn add_row(&mut self, row: &[f32]) -> (f64, f64, f32) {
         crate::wide::with_avx2(
             #[inline(always)]
             || self.add_row_impl(row),
@@ -320,26 +365,44 @@ impl Lanes {
     }
 
     #[inline(always)]
-    fn add_row_impl(&mut self, row: &[f32]) -> (f64, f64) {
-        let (mut a, mut b) = ([0.0f32; 8], [0.0f32; 8]);
-        let (lo, hi) = (&mut self.lo, &mut self.hi);
-        let mut chunks = row.chunks_exact(8);
+    fn add_row_impl(&mut self, row: &[f32]) -> (f64, f64, f32) {
+        // Four sets of eight lanes, so that the additions do not wait on each other.
+        const N: usize = 32;
+        let (mut a, mut b) = ([0.0f32; N], [0.0f32; N]);
+        let (mut low, mut top) = ([f32::INFINITY; N], [f32::NEG_INFINITY; N]);
+        let mut chunks = row.chunks_exact(N);
         for c in &mut chunks {
-            for k in 0..8 {
+            for k in 0..N {
                 a[k] += c[k];
                 b[k] += c[k] * c[k];
-                lo[k] = if c[k] < lo[k] { c[k] } else { lo[k] };
-                hi[k] = if c[k] > hi[k] { c[k] } else { hi[k] };
+                low[k] = if c[k] < low[k] { c[k] } else { low[k] };
+                top[k] = if c[k] > top[k] { c[k] } else { top[k] };
             }
         }
-        for &v in chunks.remainder() {
-            a[0] += v;
-            b[0] += v * v;
-            lo[0] = lo[0].min(v);
-            hi[0] = hi[0].max(v);
+        for (k, &v) in chunks.remainder().iter().enumerate() {
+            a[k] += v;
+            b[k] += v * v;
+            low[k] = low[k].min(v);
+            top[k] = top[k].max(v);
+        }
+        // The four sets folded lane by lane, then the eight lanes.
+        let (mut lo8, mut hi8, mut a8, mut b8) =
+            ([0.0f32; 8], [0.0f32; 8], [0.0f32; 8], [0.0f32; 8]);
+        for l in 0..8 {
+            lo8[l] = low[l].min(low[l + 8]).min(low[l + 16].min(low[l + 24]));
+            hi8[l] = top[l].max(top[l + 8]).max(top[l + 16].max(top[l + 24]));
+            a8[l] = (a[l] + a[l + 8]) + (a[l + 16] + a[l + 24]);
+            b8[l] = (b[l] + b[l + 8]) + (b[l + 16] + b[l + 24]);
+        }
+        let mut row_top = f32::NEG_INFINITY;
+        for l in 0..8 {
+            self.lo[l] = self.lo[l].min(lo8[l]);
+            self.hi[l] = self.hi[l].max(hi8[l]);
+            row_top = row_top.max(hi8[l]);
         }
         let sum = |v: [f32; 8]| v.iter().map(|&x| x as f64).sum::<f64>();
-        (sum(a), sum(b))
+        let (a, b) = (a8, b8);
+        (sum(a), sum(b), row_top)
     }
 }
 
@@ -431,8 +494,17 @@ mod tests {
     #[test]
     fn the_downscale_and_the_moments_are_those_computed_directly() {
         let img = noise(61, 47, 8);
-        let (small, m) = img.downscale_with_moments(4);
+        let (small, m, rows) = img.downscale_with_moments_rows(4);
         assert_eq!((small.width, small.height), (15, 11));
+        for (y, &top) in rows.iter().enumerate() {
+            let row = &img.data[y * 61..(y + 1) * 61];
+            assert_eq!(
+                top,
+                row.iter().copied().fold(f32::NEG_INFINITY, f32::max),
+                "row {y}"
+            );
+        }
+        assert_eq!(rows.len(), 47);
         for y in 0..11 {
             for x in 0..15 {
                 let mut s = 0.0;
@@ -442,7 +514,6 @@ mod tests {
                     }
                 }
                 assert!((small.at(x, y) - s / 16.0).abs() < 1e-6, "{x},{y}");
-                assert!((img.block_mean(4, x, y) - s / 16.0).abs() < 1e-6);
             }
         }
         let n = img.data.len() as f64;
@@ -453,7 +524,8 @@ mod tests {
             .map(|&v| (v as f64 - mean).powi(2))
             .sum::<f64>()
             / n;
-        assert!((m.mean - mean).abs() < 1e-9 && (m.std - var.sqrt()).abs() < 1e-6);
+        // Each row is summed in `f32` (within a few 1e-9 here), the rows in `f64`.
+        assert!((m.mean - mean).abs() < 1e-8 && (m.std - var.sqrt()).abs() < 1e-6);
         let lo = img.data.iter().copied().fold(f32::INFINITY, f32::min);
         let hi = img.data.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         assert_eq!((m.lo, m.hi), (lo, hi));
@@ -462,6 +534,20 @@ mod tests {
         bad.data[100] = f32::NAN;
         let (_, m) = bad.downscale_with_moments(4);
         assert!(m.mean.is_nan() && m.std.is_nan() && m.lo.is_nan() && m.hi.is_nan());
+    }
+
+    #[test]
+    fn a_crop_holds_the_boxs_pixels_and_stops_at_the_edge() {
+        let img = noise(50, 40, 5);
+        let c = img.crop(10, 30, 70, 35);
+        assert_eq!((c.width, c.height), (40, 5));
+        for y in 0..5 {
+            for x in 0..40 {
+                assert_eq!(c.at(x, y), img.at(x + 10, y + 30));
+            }
+        }
+        let empty = img.crop(60, 10, 80, 20);
+        assert_eq!((empty.width, empty.height, empty.data.len()), (0, 10, 0));
     }
 
     #[test]

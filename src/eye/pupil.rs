@@ -124,19 +124,11 @@ fn frst_dark_impl(
     let mut any_low = false;
     let mut o = vec![0.0f32; w * h];
     let mut m = vec![0.0f32; w * h];
-    let mut f = Gray {
-        width: w,
-        height: h,
-        data: vec![0.0; w * h],
-    };
-    let mut half = Gray {
-        width: hw,
-        height: hh,
-        data: vec![0.0; hw * hh],
-    };
+    let mut f = Gray::zeros(w, h);
+    let mut half = Gray::zeros(hw, hh);
+    let mut fb = Gray::zeros(w, h);
+    let mut hb = Gray::zeros(hw, hh);
     for &n in radii {
-        o.fill(0.0);
-        m.fill(0.0);
         let nf = n as f32;
         let (wi, hi) = (w as i32, h as i32);
         for &(x, y, ux, uy, g) in &strong {
@@ -155,16 +147,19 @@ fn frst_dark_impl(
         let sigma = 0.25 * n as f64;
         let inv = 1.0 / kn;
         // Separate loops: with the power's branch inside, the compiler evaluates
-        // `powf` for every pixel to vectorise the select.
-        let cells = f.data.iter_mut().zip(&o).zip(&m);
+        // `powf` for every pixel to vectorise the select. The votes are cleared for the
+        // next radius as they are read.
+        let cells = f.data.iter_mut().zip(&mut o).zip(&mut m);
         if alpha == 2.0 {
-            for ((d, &oi), &mi) in cells {
+            for ((d, oi), mi) in cells {
                 let on = oi.min(kn) * inv;
-                *d = mi * inv * on * on;
+                *d = *mi * inv * on * on;
+                (*oi, *mi) = (0.0, 0.0);
             }
         } else {
-            for ((d, &oi), &mi) in cells {
-                *d = mi * inv * (oi.min(kn) * inv).powf(alpha as f32);
+            for ((d, oi), mi) in cells {
+                *d = *mi * inv * (oi.min(kn) * inv).powf(alpha as f32);
+                (*oi, *mi) = (0.0, 0.0);
             }
         }
         if sigma >= HALF_RES_SIGMA && hw >= 8 && hh >= 8 {
@@ -176,13 +171,13 @@ fn frst_dark_impl(
                     *d = 0.25 * (r0[2 * xx] + r0[2 * xx + 1] + r1[2 * xx] + r1[2 * xx + 1]);
                 }
             }
-            let fb = half.blur(0.5 * (sigma * sigma - 0.9).sqrt());
-            for (t, v) in low.iter_mut().zip(&fb.data) {
+            half.blur_box_into(0.5 * (sigma * sigma - 0.9).sqrt(), [0, 0, hw, hh], &mut hb);
+            for (t, v) in low.iter_mut().zip(&hb.data) {
                 *t += v;
             }
             any_low = true;
         } else {
-            let fb = f.blur(sigma.max(0.5));
+            f.blur_box_into(sigma.max(0.5), [0, 0, w, h], &mut fb);
             for (t, v) in total.iter_mut().zip(&fb.data) {
                 *t += v;
             }
@@ -274,28 +269,79 @@ fn round(v: f64) -> isize {
     }
 }
 
+/// A glint's square filled with the darker of the values just above and below it, so
+/// that it neither votes in the radial symmetry transform nor cuts the pupil's edge.
+struct Fill {
+    /// The square's first and last pixels (inclusive, inside the image).
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+    value: f32,
+}
+
+fn glint_fills(img: &Gray, glints: &[GlintObs]) -> Vec<Fill> {
+    glints
+        .iter()
+        .filter_map(|g| {
+            let r = ((g.area_px as f64 / std::f64::consts::PI).sqrt() + 2.0).ceil() as isize;
+            let value = img
+                .sample(g.x, g.y + r as f64 + 1.0)
+                .min(img.sample(g.x, g.y - r as f64 - 1.0));
+            let (gx, gy) = (g.x.round() as isize, g.y.round() as isize);
+            let (w, h) = (img.width as isize, img.height as isize);
+            let (x0, x1) = ((gx - r).max(0), (gx + r).min(w - 1));
+            let (y0, y1) = ((gy - r).max(0), (gy + r).min(h - 1));
+            (x0 <= x1 && y0 <= y1).then_some(Fill {
+                x0: x0 as usize,
+                y0: y0 as usize,
+                x1: x1 as usize,
+                y1: y1 as usize,
+                value,
+            })
+        })
+        .collect()
+}
+
+/// Pixel `(x, y)` of `img` with the glints filled in (a later fill over an earlier).
+#[inline]
+fn filled_at(img: &Gray, fills: &[Fill], x: usize, y: usize) -> f32 {
+    fills
+        .iter()
+        .rev()
+        .find(|f| (f.x0..=f.x1).contains(&x) && (f.y0..=f.y1).contains(&y))
+        .map_or(img.at(x, y), |f| f.value)
+}
+
 /// Bright, small blobs (glint candidates, with sub-pixel centroids) in `img`, whose
-/// values have the moments `m`.
-fn glints(img: &Gray, m: &Moments) -> Vec<GlintObs> {
+/// values have the moments `m` and whose rows have the largest values `row_max`.
+fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
     if m.mean.is_nan() {
         return Vec::new();
     }
     // Saturated glints must pass even when a dark frame or bright skin widens the spread.
     let thr = (m.mean + 5.0 * m.std).clamp(0.75, 0.95) as f32;
     let (w, h) = (img.width, img.height);
-    // Most of a frame is below the threshold: it is scanned sixteen pixels at a time
-    // (by their maximum, which vectorises), and the visited mask is made at the first
-    // bright pixel.
+    // Most of a frame is below the threshold: only the rows that reach it are read,
+    // sixteen pixels at a time (by their maximum, which vectorises), and the visited
+    // mask is made at the first bright pixel.
     let mut seen: Vec<bool> = Vec::new();
     let mut out = Vec::new();
-    for (k, chunk) in img.data.chunks(16).enumerate() {
+    let bright_rows = (0..h).filter(|&y| row_max.get(y).is_none_or(|&t| t >= thr));
+    let chunks = bright_rows.flat_map(|y| {
+        let row = &img.data[y * w..(y + 1) * w];
+        row.chunks(16)
+            .enumerate()
+            .map(move |(k, c)| (y * w + k * 16, c))
+    });
+    for (first, chunk) in chunks {
         let top = chunk
             .iter()
             .fold(f32::NEG_INFINITY, |a, &v| if v > a { v } else { a });
         if top < thr {
             continue;
         }
-        for start in k * 16..k * 16 + chunk.len() {
+        for start in first..first + chunk.len() {
             if img.data[start] < thr {
                 continue;
             }
@@ -423,37 +469,29 @@ fn coarse_radii(cfg: &PupilConfig) -> Vec<usize> {
 /// Detects the pupil and glints in `img`.
 pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     let f = cfg.coarse_scale.max(1);
-    let (mut small, moments) = img.downscale_with_moments(f);
+    let (mut small, moments, row_max) = img.downscale_with_moments_rows(f);
     let (lo, hi) = (moments.lo, moments.hi);
-    let glint_list = glints(img, &moments);
+    let glint_list = glints(img, &moments, &row_max);
     // Reject images with no contrast at once (black, white, flat).
     if hi - lo <= 0.05 || hi.is_nan() || lo.is_nan() {
         return PupilObs::none(glint_list, "no contrast");
     }
-    // Coarse: radial symmetry on a downscaled image with glints filled in.
-    let mut filled = img.clone();
-    for g in &glint_list {
-        let r = ((g.area_px as f64 / std::f64::consts::PI).sqrt() + 2.0).ceil() as isize;
-        let fill = img
-            .sample(g.x, g.y + r as f64 + 1.0)
-            .min(img.sample(g.x, g.y - r as f64 - 1.0));
-        let (gx, gy) = (g.x.round() as isize, g.y.round() as isize);
-        for dy in -r..=r {
-            for dx in -r..=r {
-                let (x, y) = (gx + dx, gy + dy);
-                if x >= 0 && y >= 0 && (x as usize) < img.width && (y as usize) < img.height {
-                    filled.data[y as usize * img.width + x as usize] = fill;
-                }
-            }
-        }
-        // The downscaled image's blocks under the fill, again from the filled image.
-        let blocks = |c: isize, n: usize| {
-            ((c - r).max(0) as usize / f)..=(((c + r).max(0) as usize / f).min(n.max(1) - 1))
-        };
-        if !small.data.is_empty() {
-            for by in blocks(gy, small.height) {
-                for bx in blocks(gx, small.width) {
-                    small.data[by * small.width + bx] = filled.block_mean(f, bx, by);
+    // Coarse: radial symmetry on a downscaled image with glints filled in. The blocks
+    // under the fills are taken again from the filled image; the full-size image is not
+    // copied (only the pupil's surround is, below).
+    let fills = glint_fills(img, &glint_list);
+    if !small.data.is_empty() {
+        for fl in &fills {
+            let blocks = |a: usize, b: usize, n: usize| (a / f)..=(b / f).min(n.max(1) - 1);
+            for by in blocks(fl.y0, fl.y1, small.height) {
+                for bx in blocks(fl.x0, fl.x1, small.width) {
+                    let mut sum = 0.0f32;
+                    for y in by * f..by * f + f {
+                        for x in bx * f..bx * f + f {
+                            sum += filled_at(img, &fills, x, y);
+                        }
+                    }
+                    small.data[by * small.width + bx] = sum / (f * f) as f32;
                 }
             }
         }
@@ -477,7 +515,25 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             (cx as f64 + 0.5) * f as f64 - 0.5,
             (cy as f64 + 0.5) * f as f64 - 0.5,
         ];
-        match refine(img, &filled, &small, &glint_list, coarse, cfg) {
+        // The filled image around the blob, as far as the refinement reads it.
+        let reach = cfg.max_radius_px * 1.2 + 12.0;
+        let origin = [
+            (coarse[0] - reach).max(0.0) as usize,
+            (coarse[1] - reach).max(0.0) as usize,
+        ];
+        let end = [
+            ((coarse[0] + reach).max(0.0) as usize + 1).min(img.width),
+            ((coarse[1] + reach).max(0.0) as usize + 1).min(img.height),
+        ];
+        let mut around = img.crop(origin[0], origin[1], end[0], end[1]);
+        for fl in &fills {
+            for y in fl.y0.max(origin[1])..=fl.y1.min(end[1].saturating_sub(1)) {
+                for x in fl.x0.max(origin[0])..=fl.x1.min(end[0].saturating_sub(1)) {
+                    around.data[(y - origin[1]) * around.width + (x - origin[0])] = fl.value;
+                }
+            }
+        }
+        match refine(&around, origin, &small, &glint_list, coarse, cfg) {
             Ok((e, confidence, centre)) => {
                 return PupilObs {
                     ellipse: Some(e),
@@ -496,15 +552,47 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
 }
 
 /// The pupil around the coarse centre `coarse` (full-image pixels): its ellipse,
-/// confidence and the dark region's centre, or why there is none.
+/// confidence and the dark region's centre (full-image pixels), or why there is none.
+/// `filled` is the image, glints filled in, from pixel `origin` on, as far as
+/// `cfg.max_radius_px * 1.2 + 12` beyond `coarse` (or the image's edge): what the blurred box
+/// of `cfg.max_radius_px * 1.2 + 4` and its blur read.
 fn refine(
-    img: &Gray,
     filled: &Gray,
+    origin: [usize; 2],
     small: &Gray,
     glint_list: &[GlintObs],
     coarse: [f64; 2],
     cfg: &PupilConfig,
 ) -> Result<(Ellipse, f64, [f64; 2]), String> {
+    let o = [origin[0] as f64, origin[1] as f64];
+    let local = [coarse[0] - o[0], coarse[1] - o[1]];
+    let glints: Vec<GlintObs> = glint_list
+        .iter()
+        .map(|g| GlintObs {
+            x: g.x - o[0],
+            y: g.y - o[1],
+            area_px: g.area_px,
+        })
+        .collect();
+    let (mut e, confidence, centre) = refine_local(filled, o, small, &glints, local, cfg)?;
+    e.cx += o[0];
+    e.cy += o[1];
+    Ok((e, confidence, [centre[0] + o[0], centre[1] + o[1]]))
+}
+
+/// [`refine`] in the pixels of the crop `filled`, whose pixel (0, 0) is the image's
+/// `o` (positions in the messages are the image's).
+fn refine_local(
+    filled: &Gray,
+    o: [f64; 2],
+    small: &Gray,
+    glint_list: &[GlintObs],
+    coarse: [f64; 2],
+    cfg: &PupilConfig,
+) -> Result<(Ellipse, f64, [f64; 2]), String> {
+    let img = filled;
+    let at_image = |p: [f64; 2]| [p[0] + o[0], p[1] + o[1]];
+    let coarse_image = at_image(coarse);
     let f = cfg.coarse_scale.max(1);
     // Refine: the connected dark region around the coarse centre (glints
     // filled in), its centroid and equivalent radius. The blurred image is needed
@@ -521,11 +609,7 @@ fn refine(
         ]
     };
     // The blurred image, first of the disc at the coarse centre only.
-    let mut sm = Gray {
-        width: img.width,
-        height: img.height,
-        data: vec![0.0; img.data.len()],
-    };
+    let mut sm = Gray::zeros(img.width, img.height);
     let disc_r = cfg.min_radius_px * 0.75;
     filled.blur_box_into(1.0, boxed(disc_r + 1.0), &mut sm);
     // The pupil's brightness: median and robust spread of the disc at the coarse centre.
@@ -534,11 +618,11 @@ fn refine(
     // The surround's brightness from the downscaled image (its ring reaches 1.8 times
     // the largest pupil radius out).
     let to_small = |v: f64| (v + 0.5) / f as f64 - 0.5;
-    let coarse_small = [to_small(coarse[0]), to_small(coarse[1])];
+    let coarse_small = [to_small(coarse_image[0]), to_small(coarse_image[1])];
     let d1 = img_percentile_ring(small, coarse_small, 0.0, region * 1.5 / f as f64, 0.6);
     if d1 - d0 <= 0.04 || d1.is_nan() || d0.is_nan() {
         return Err(format!(
-            "blob at {coarse:?} is not darker than its surround ({d0:.3} vs {d1:.3})"
+            "blob at {coarse_image:?} is not darker than its surround ({d0:.3} vs {d1:.3})"
         ));
     }
     // The pupil's own spread (noise and texture) bounds how far above its median the
@@ -572,17 +656,20 @@ fn refine(
         ..
     }) = found
     else {
-        return Err(format!("no dark region at {coarse:?}"));
+        return Err(format!("no dark region at {coarse_image:?}"));
     };
     if prior.b < cfg.min_radius_px * 0.8 || prior.a > 4.5 * prior.b {
         return Err(format!(
-            "dark region at {centre:?} is not pupil-shaped ({:.1} x {:.1} px)",
-            prior.a, prior.b
+            "dark region at {:?} is not pupil-shaped ({:.1} x {:.1} px)",
+            at_image(centre),
+            prior.a,
+            prior.b
         ));
     }
     if r0 < cfg.min_radius_px * 0.5 {
         return Err(format!(
-            "dark region at {centre:?} too small (radius {r0:.1} px)"
+            "dark region at {:?} too small (radius {r0:.1} px)",
+            at_image(centre)
         ));
     }
     let dark_thr = d0 + (0.3 * (d1 - d0)).min((6.0 * sigma).max(0.06));
@@ -681,7 +768,7 @@ fn refine(
     innermost_edges(&mut pts, centre, 128, 2.0);
     if pts.len() < 8 {
         return Err(format!(
-            "only {} pupil edge points around {coarse:?}",
+            "only {} pupil edge points around {coarse_image:?}",
             pts.len()
         ));
     }
@@ -855,22 +942,26 @@ pub fn detect_all(images: &[Gray], cfg: &PupilConfig) -> Vec<PupilObs> {
     if threads <= 1 {
         return images.iter().map(|g| detect(g, cfg)).collect();
     }
-    let per = images.len().div_ceil(threads);
+    // The images are handed out one at a time: a helper thread that starts late (a
+    // busy core) then takes fewer, rather than holding back a fixed share.
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let slots: Vec<std::sync::OnceLock<PupilObs>> =
+        images.iter().map(|_| std::sync::OnceLock::new()).collect();
+    let work = || loop {
+        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let Some(g) = images.get(i) else { break };
+        let _ = slots[i].set(detect(g, cfg));
+    };
     std::thread::scope(|s| {
-        let mut chunks = images.chunks(per);
-        let first = chunks.next().unwrap_or(&[]);
-        let rest: Vec<_> = chunks
-            .map(|c| s.spawn(move || c.iter().map(|g| detect(g, cfg)).collect::<Vec<_>>()))
-            .collect();
-        let mut out: Vec<PupilObs> = first.iter().map(|g| detect(g, cfg)).collect();
-        for h in rest {
-            match h.join() {
-                Ok(v) => out.extend(v),
-                Err(e) => std::panic::resume_unwind(e),
-            }
+        for _ in 1..threads {
+            s.spawn(work);
         }
-        out
-    })
+        work();
+    });
+    slots
+        .into_iter()
+        .map(|o| o.into_inner().expect("every image is detected once"))
+        .collect()
 }
 
 /// The 4-connected region darker than `thr` grown from the darkest pixel
