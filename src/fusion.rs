@@ -615,11 +615,20 @@ pub fn choose(
             // Metres to pixels at the surface's depth under the grasp.
             let (ui, vi) = (rect.x.round() as usize, rect.y.round() as usize);
             let d = view.depth_m[vi.min(view.height - 1) * view.width + ui.min(view.width - 1)];
-            let px_per_m = if d > 0.0 {
+            let px_per_m = if d > 0.0 && d.is_finite() {
                 view.intrinsics.fx / d as f64
             } else {
-                // No depth under the centre: the median depth of the crop's centre row.
-                view.intrinsics.fx / 0.4
+                // No depth under the centre (a hole): the median valid depth of the gazed
+                // surface, or 0.4 m (the hand camera's working distance) if it has none.
+                let mut ds: Vec<f32> = view
+                    .depth_m
+                    .iter()
+                    .zip(region)
+                    .filter(|&(d, &on)| on && *d > 0.0 && d.is_finite())
+                    .map(|(&d, _)| d)
+                    .collect();
+                ds.sort_by(f32::total_cmp);
+                view.intrinsics.fx / ds.get(ds.len() / 2).map_or(0.4, |&d| d as f64)
             };
             let max_px = cfg.max_opening_m * px_per_m;
             let line = closing_line(
@@ -920,6 +929,27 @@ mod tests {
         );
         let opening_m = c.rect.width_px * 0.45 / k.fx;
         assert!((0.05..0.07).contains(&opening_m), "{opening_m}");
+        // A depth hole under the grasp: the scale comes from the gazed surface's depth, and
+        // the grasp is the same (a fixed working distance gave another opening).
+        let mut holed = depth.clone();
+        let (cu, cv) = (k.cx.round() as usize, k.cy.round() as usize);
+        for v in cv - 3..=cv + 3 {
+            for u in cu - 3..=cu + 3 {
+                holed[v * k.width as usize + u] = 0.0;
+            }
+        }
+        let hv = RgbdView {
+            depth_m: &holed,
+            ..view
+        };
+        let h = choose(&m, &spec, &region, &|i| region[i], &hv, &gaze, &cfg).unwrap();
+        assert_eq!(h.angle_source, AngleSource::Shape);
+        assert!(
+            (h.rect.width_px - c.rect.width_px).abs() < 0.5,
+            "{} vs {}",
+            h.rect.width_px,
+            c.rect.width_px
+        );
         // An off-centre grasp point: the fingers are centred on the box's chord.
         m.quality = vec![0.0; n * n];
         for dy in 0..3 {
