@@ -283,7 +283,13 @@ pub fn pupil_disc_refracted(
     let mut radii = [0.0; 2];
     for _ in 0..3 {
         let axis = (p - c).try_normalize(1e-12)?;
-        let u = axis.cross(&Vector3::z()).try_normalize(1e-9)?;
+        // Any direction across the axis: the one from the coordinate axis least along it.
+        let across = if axis.z.abs() < 0.9 {
+            Vector3::z()
+        } else {
+            Vector3::x()
+        };
+        let u = axis.cross(&across).try_normalize(1e-9)?;
         let v = axis.cross(&u);
         let mut lines = Vec::with_capacity(2);
         for k in 0..2 {
