@@ -283,7 +283,8 @@ pub fn pupil_disc_refracted(
     let mut radii = [0.0; 2];
     for _ in 0..3 {
         let axis = (p - c).try_normalize(1e-12)?;
-        // Any direction across the axis: the one from the coordinate axis least along it.
+        // Any direction across the axis: from z, or from x where the axis is within 26 deg
+        // of z (the cross product would be short).
         let across = if axis.z.abs() < 0.9 {
             Vector3::z()
         } else {

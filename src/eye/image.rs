@@ -337,7 +337,8 @@ pub struct Moments {
     pub hi: f32,
 }
 
-/// Running sums, minima and maxima in eight `f32` lanes, which vectorise.
+/// Running minima and maxima in eight `f32` lanes, which vectorise (each row's sums are
+/// returned by [`Lanes::add_row`]).
 struct Lanes {
     lo: [f32; 8],
     hi: [f32; 8],

@@ -485,12 +485,14 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             let blocks = |a: usize, b: usize, n: usize| (a / f)..=(b / f).min(n.max(1) - 1);
             for by in blocks(fl.y0, fl.y1, small.height) {
                 for bx in blocks(fl.x0, fl.x1, small.width) {
-                    let mut sum = 0.0f32;
-                    for y in by * f..by * f + f {
-                        for x in bx * f..bx * f + f {
-                            sum += filled_at(img, &fills, x, y);
-                        }
-                    }
+                    // Each row's sum, then the rows' (the downscale's order).
+                    let sum: f32 = (by * f..by * f + f)
+                        .map(|y| {
+                            (bx * f..bx * f + f)
+                                .map(|x| filled_at(img, &fills, x, y))
+                                .sum::<f32>()
+                        })
+                        .sum();
                     small.data[by * small.width + bx] = sum / (f * f) as f32;
                 }
             }
@@ -515,8 +517,9 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             (cx as f64 + 0.5) * f as f64 - 0.5,
             (cy as f64 + 0.5) * f as f64 - 0.5,
         ];
-        // The filled image around the blob, as far as the refinement reads it.
-        let reach = cfg.max_radius_px * 1.2 + 12.0;
+        // The filled image around the blob, as far as the refinement reads it: its blurred
+        // box, the blur's radius and a margin.
+        let reach = blurred_reach(cfg) + 8.0;
         let origin = [
             (coarse[0] - reach).max(0.0) as usize,
             (coarse[1] - reach).max(0.0) as usize,
@@ -551,11 +554,17 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
     PupilObs::none(glint_list, why)
 }
 
+/// How far from the coarse centre the refinement may blur the image (and read it blurred):
+/// the dark region's limit and room for the edge window.
+fn blurred_reach(cfg: &PupilConfig) -> f64 {
+    cfg.max_radius_px * 1.2 + 4.0
+}
+
 /// The pupil around the coarse centre `coarse` (full-image pixels): its ellipse,
 /// confidence and the dark region's centre (full-image pixels), or why there is none.
 /// `filled` is the image, glints filled in, from pixel `origin` on, as far as
-/// `cfg.max_radius_px * 1.2 + 12` beyond `coarse` (or the image's edge): what the blurred box
-/// of `cfg.max_radius_px * 1.2 + 4` and its blur read.
+/// `blurred_reach(cfg) + 8` beyond `coarse` (or the image's edge): what the blurred box and
+/// its blur read.
 fn refine(
     filled: &Gray,
     origin: [usize; 2],
@@ -590,6 +599,7 @@ fn refine_local(
     coarse: [f64; 2],
     cfg: &PupilConfig,
 ) -> Result<(Ellipse, f64, [f64; 2]), String> {
+    // The crop: its size bounds the boxes below as the image's did.
     let img = filled;
     let at_image = |p: [f64; 2]| [p[0] + o[0], p[1] + o[1]];
     let coarse_image = at_image(coarse);
@@ -598,7 +608,7 @@ fn refine_local(
     // filled in), its centroid and equivalent radius. The blurred image is needed
     // only as far as the region can grow (the rest of a 400x400 frame is skin).
     let region = cfg.max_radius_px * 1.2;
-    let full = region + 4.0;
+    let full = blurred_reach(cfg);
     // The box within `reach` of the coarse centre.
     let boxed = |reach: f64| {
         [
@@ -953,10 +963,13 @@ pub fn detect_all(images: &[Gray], cfg: &PupilConfig) -> Vec<PupilObs> {
         let _ = slots[i].set(detect(g, cfg));
     };
     std::thread::scope(|s| {
-        for _ in 1..threads {
-            s.spawn(work);
-        }
+        let helpers: Vec<_> = (1..threads).map(|_| s.spawn(work)).collect();
         work();
+        for h in helpers {
+            if let Err(e) = h.join() {
+                std::panic::resume_unwind(e);
+            }
+        }
     });
     slots
         .into_iter()
@@ -1203,6 +1216,64 @@ mod tests {
             .map(|k| from + (to - from) * k as f64 / (n - 1) as f64)
             .map(|t| [cx + r * t.cos(), cy + r * t.sin()])
             .collect()
+    }
+
+    #[test]
+    fn the_refinement_on_the_crop_is_that_on_the_whole_filled_image() {
+        // A pupil near the top edge (the crop meets the image's edge there and not on its
+        // other sides), a glint on its edge and one across the crop's left border.
+        let cfg = PupilConfig {
+            max_radius_px: 30.0,
+            ..PupilConfig::default()
+        };
+        let mut img = disc_image(150.0, 50.0, 14.0);
+        for (gx, gy) in [(164, 50), (102, 60)] {
+            for y in gy - 1..=gy + 1 {
+                for x in gx - 1..=gx + 1 {
+                    img.data[y * img.width + x] = 1.0;
+                }
+            }
+        }
+        let f = cfg.coarse_scale;
+        let (small, m, rows) = img.downscale_with_moments_rows(f);
+        let glints = glints(&img, &m, &rows);
+        assert_eq!(glints.len(), 2, "{glints:?}");
+        let fills = glint_fills(&img, &glints);
+        let mut whole = img.clone();
+        for fl in &fills {
+            for y in fl.y0..=fl.y1 {
+                for x in fl.x0..=fl.x1 {
+                    whole.data[y * img.width + x] = fl.value;
+                }
+            }
+        }
+        let small = small.blur(1.0);
+        let coarse = [148.0, 52.0];
+        let reach = blurred_reach(&cfg) + 8.0;
+        let origin = [(coarse[0] - reach) as usize, 0];
+        let crop = whole.crop(
+            origin[0],
+            0,
+            (coarse[0] + reach) as usize + 1,
+            (coarse[1] + reach) as usize + 1,
+        );
+        assert!(origin[0] > 0 && crop.width < img.width && crop.height < img.height);
+        let (a, ca, pa) = refine(&whole, [0, 0], &small, &glints, coarse, &cfg).expect("whole");
+        let (b, cb, pb) = refine(&crop, origin, &small, &glints, coarse, &cfg).expect("crop");
+        for (x, y) in [(a.cx, b.cx), (a.cy, b.cy), (a.a, b.a), (a.b, b.b), (ca, cb)] {
+            assert!((x - y).abs() < 1e-6, "{a:?} {ca} vs {b:?} {cb}");
+        }
+        assert!((pa[0] - pb[0]).abs() < 1e-6 && (pa[1] - pb[1]).abs() < 1e-6);
+        assert!(
+            (a.cx - 150.0).abs() < 0.3 && (a.cy - 50.0).abs() < 0.3,
+            "{a:?}"
+        );
+        // And `detect`, which refines on the crop, finds that ellipse.
+        let e = detect(&img, &cfg).ellipse.expect("pupil");
+        assert!(
+            (e.cx - a.cx).abs() < 0.3 && (e.cy - a.cy).abs() < 0.3,
+            "{e:?} vs {a:?}"
+        );
     }
 
     #[test]
