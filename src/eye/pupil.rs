@@ -166,9 +166,10 @@ fn frst_dark_impl(
             // 2x2 means; the means and the bilinear upsampling below blur by about
             // 0.9 px^2 themselves.
             for (yy, row) in half.data.chunks_mut(hw).enumerate() {
-                let (r0, r1) = (&f.data[2 * yy * w..], &f.data[(2 * yy + 1) * w..]);
-                for (xx, d) in row.iter_mut().enumerate() {
-                    *d = 0.25 * (r0[2 * xx] + r0[2 * xx + 1] + r1[2 * xx] + r1[2 * xx + 1]);
+                let r0 = f.data[2 * yy * w..][..2 * hw].chunks_exact(2);
+                let r1 = f.data[(2 * yy + 1) * w..][..2 * hw].chunks_exact(2);
+                for ((d, a), b) in row.iter_mut().zip(r0).zip(r1) {
+                    *d = 0.25 * (a[0] + a[1] + b[0] + b[1]);
                 }
             }
             half.blur_box_into(0.5 * (sigma * sigma - 0.9).sqrt(), [0, 0, hw, hh], &mut hb);
@@ -720,9 +721,38 @@ fn refine_local(
     // position is this far outside the band around the prior ellipse cannot pass.
     let slack = 0.5 * ia.max(ib);
     let (rho_lo, rho_hi) = ((0.75 - slack).max(0.0).powi(2), (1.3 + slack).powi(2));
+    // Along a row, rho^2 = qa dx^2 + qb dx + qc: only the pixels between the outer
+    // ellipse's crossings and outside the inner one's are tested (a pixel's margin on
+    // each side; the test below decides).
+    let qa = (ca * ia).powi(2) + (sa * ib).powi(2);
+    let roots = |qb: f64, qc: f64| {
+        let disc = qb * qb - 4.0 * qa * qc;
+        (disc >= 0.0).then(|| {
+            let r = disc.sqrt();
+            ((-qb - r) / (2.0 * qa), (-qb + r) / (2.0 * qa))
+        })
+    };
     for y in y0..=y1 {
         let dy = y as f64 - centre[1];
-        for x in x0..=x1 {
+        let qb = 2.0 * dy * ca * sa * (ia * ia - ib * ib);
+        let qc = dy * dy * ((sa * ia).powi(2) + (ca * ib).powi(2));
+        let Some((o1, o2)) = roots(qb, qc - rho_hi) else {
+            continue;
+        };
+        let at = |d: f64| (centre[0] + d).clamp(x0 as f64 - 1.0, x1 as f64 + 1.0);
+        let (xa, xb) = (at(o1 - 1.0).ceil() as usize, at(o2 + 1.0).floor() as usize);
+        let (xa, xb) = (xa.max(x0), xb.min(x1));
+        // The inner ellipse's pixels, less the margin, are skipped.
+        let (skip_lo, skip_hi) = match roots(qb, qc - rho_lo) {
+            Some((i1, i2)) => (at(i1 + 1.0).ceil() as usize, at(i2 - 1.0).floor() as usize),
+            None => (1, 0),
+        };
+        let (left, right) = if skip_lo <= skip_hi {
+            (xa..skip_lo.min(xb + 1), (skip_hi + 1).max(xa)..xb + 1)
+        } else {
+            (xa..xb + 1, 0..0)
+        };
+        for x in left.chain(right) {
             let dx = x as f64 - centre[0];
             let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
             let rho2 = u * u + v * v;
