@@ -620,15 +620,15 @@ pub fn choose(
             } else {
                 // No depth under the centre (a hole): the median valid depth of the gazed
                 // surface, or 0.4 m (the hand camera's working distance) if it has none.
-                let mut ds: Vec<f32> = view
-                    .depth_m
-                    .iter()
-                    .zip(region)
-                    .filter(|&(d, &on)| on && *d > 0.0 && d.is_finite())
-                    .map(|(&d, _)| d)
-                    .collect();
-                ds.sort_by(f32::total_cmp);
-                view.intrinsics.fx / ds.get(ds.len() / 2).map_or(0.4, |&d| d as f64)
+                let surface = crate::grasp::crop::median(
+                    view.depth_m
+                        .iter()
+                        .zip(region)
+                        .filter(|&(d, &on)| on && *d > 0.0 && d.is_finite())
+                        .map(|(&d, _)| d)
+                        .collect(),
+                );
+                view.intrinsics.fx / if surface > 0.0 { surface as f64 } else { 0.4 }
             };
             let max_px = cfg.max_opening_m * px_per_m;
             let line = closing_line(

@@ -145,15 +145,8 @@ impl Gray {
             }
             if y % f == f - 1 {
                 let out = &mut data[(y / f) * sw..(y / f + 1) * sw];
-                if f == 4 {
-                    // The tracker's factor, unrolled so that it vectorises.
-                    for (d, c) in out.iter_mut().zip(acc.chunks_exact(4)) {
-                        *d = (c[0] + c[1] + c[2] + c[3]) * norm;
-                    }
-                } else {
-                    for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
-                        *d = c.iter().sum::<f32>() * norm;
-                    }
+                for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
+                    *d = c.iter().sum::<f32>() * norm;
                 }
             }
         }
@@ -402,8 +395,7 @@ impl Lanes {
             row_top = row_top.max(hi8[l]);
         }
         let sum = |v: [f32; 8]| v.iter().map(|&x| x as f64).sum::<f64>();
-        let (a, b) = (a8, b8);
-        (sum(a), sum(b), row_top)
+        (sum(a8), sum(b8), row_top)
     }
 }
 

@@ -94,7 +94,7 @@ impl CropSpec {
 }
 
 /// The median of `v` (0 for none).
-pub(super) fn median(mut v: Vec<f32>) -> f32 {
+pub(crate) fn median(mut v: Vec<f32>) -> f32 {
     if v.is_empty() {
         return 0.0;
     }
