@@ -265,6 +265,10 @@ enum Command {
         pretrain_shapes: usize,
         #[arg(long, default_value_t = 1e-4)]
         lr: f64,
+        /// Lower the learning rate along a half cosine to this value at the last step (over
+        /// this run's steps, a resumed one from where it resumed); without it the rate stays.
+        #[arg(long)]
+        cosine_to: Option<f64>,
         /// Weights of the quality, angle and width losses, as Q,A,W.
         #[arg(long, default_value = "1,1,1")]
         loss_weights: String,
@@ -653,6 +657,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             scale,
             pretrain_shapes,
             lr,
+            cosine_to,
             loss_weights,
             checkpoint_every,
             seed,
@@ -689,6 +694,11 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             if !(lr > 0.0 && lr < 1.0) {
                 bail!("--lr {lr}: must be in (0, 1)");
             }
+            if let Some(min) = cosine_to {
+                if !(min >= 0.0 && min <= lr) {
+                    bail!("--cosine-to {min}: must be in [0, --lr {lr}]");
+                }
+            }
             let weights: [f64; 3] = loss_weights
                 .split(',')
                 .map(|w| w.trim().parse::<f64>())
@@ -712,6 +722,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 checkpoint_every,
                 seed,
                 pretrain_shapes,
+                cosine_to,
                 ..Default::default()
             };
             let log = crate::grasp::train::train(

@@ -44,6 +44,11 @@ pub struct TrainOptions {
     /// the data's images.
     #[serde(default)]
     pub pretrain_shapes: usize,
+    /// With `Some(min)`, the learning rate falls from `lr` to `min` along a half cosine
+    /// over this run's steps (from where it started or resumed to `steps`); with `None`
+    /// it stays at `lr`.
+    #[serde(default)]
+    pub cosine_to: Option<f64>,
 }
 
 impl Default for TrainOptions {
@@ -60,6 +65,7 @@ impl Default for TrainOptions {
             seed: 0,
             val_images: 40,
             pretrain_shapes: 0,
+            cosine_to: None,
         }
     }
 }
@@ -152,6 +158,23 @@ pub fn losses(
         angle: on_grasps(&(sq(&maps.cos2, tc)? + sq(&maps.sin2, ts)?)?)?,
         width: on_grasps(&sq(&maps.width, tw)?)?,
     })
+}
+
+/// The learning rate at `step` of a run that started (or resumed) at `start`: a linear
+/// warm-up over `warmup_steps`, then `lr`, or with `cosine_to` a half cosine down to it
+/// at `steps`.
+pub fn learning_rate(opts: &TrainOptions, start: usize, step: usize) -> f64 {
+    let done = step.saturating_sub(start);
+    let warm = ((done + 1) as f64 / opts.warmup_steps.max(1) as f64).min(1.0);
+    let lr = match opts.cosine_to {
+        None => opts.lr,
+        Some(min) => {
+            let span = opts.steps.saturating_sub(start).max(1) as f64;
+            let t = (done as f64 / span).min(1.0);
+            min + (opts.lr - min) * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+        }
+    };
+    lr * warm
 }
 
 /// Trains and returns the final log. `progress` gets each log row as it is made.
@@ -277,6 +300,9 @@ pub fn train(
     let kind = config.input;
     let n = opts.size;
     let c = kind.channels();
+    // The schedule runs over this run's steps: a resumed run's optimiser starts with
+    // fresh moments, so it warms up again.
+    let start = log.step;
     let mut window = (0.0, 0.0, 0.0, 0.0, 0usize, Instant::now());
     let started = Instant::now();
     let base_seconds = log.seconds;
@@ -297,8 +323,7 @@ pub fn train(
         let l = losses(&maps, &tq?, &tc?, &tsn?, &tw?)?;
         let [wq, wa, ww] = opts.loss_weights;
         let loss = ((&l.quality * wq)? + (&l.angle * wa)? + (&l.width * ww)?)?;
-        let warm = ((log.step + 1) as f64 / opts.warmup_steps.max(1) as f64).min(1.0);
-        opt.set_learning_rate(opts.lr * warm);
+        opt.set_learning_rate(learning_rate(opts, start, log.step));
         opt.backward_step(&loss)?;
         log.step += 1;
         window.0 += loss.to_dtype(DType::F64)?.to_scalar::<f64>()?;
@@ -375,6 +400,31 @@ mod tests {
             }
         }
         (x, t)
+    }
+
+    /// The schedule: a warm-up from the run's first step (a resumed run warms up again),
+    /// a constant rate without `cosine_to`, and with it a half cosine from `lr` to the
+    /// floor at the last step, over the resumed run's own steps.
+    #[test]
+    fn the_learning_rate_warms_up_and_falls_along_a_cosine() {
+        let mut o = TrainOptions {
+            steps: 1100,
+            lr: 1e-3,
+            warmup_steps: 100,
+            ..Default::default()
+        };
+        assert!((learning_rate(&o, 0, 0) - 1e-5).abs() < 1e-12);
+        assert!((learning_rate(&o, 0, 99) - 1e-3).abs() < 1e-12);
+        assert_eq!(learning_rate(&o, 0, 1000), 1e-3);
+        assert!((learning_rate(&o, 500, 500) - 1e-5).abs() < 1e-12);
+        o.cosine_to = Some(1e-4);
+        assert!((learning_rate(&o, 0, 0) - 1e-5).abs() < 1e-9);
+        let mid = learning_rate(&o, 0, 550);
+        assert!((mid - 5.5e-4).abs() < 1e-9, "{mid}");
+        assert!((learning_rate(&o, 0, 1100) - 1e-4).abs() < 1e-12);
+        // Resumed at 600: the cosine spans 600..1100, so its middle is at 850.
+        assert!((learning_rate(&o, 600, 850) - 5.5e-4).abs() < 1e-9);
+        assert!(learning_rate(&o, 600, 700) > learning_rate(&o, 0, 700));
     }
 
     /// The angle heads can learn orientation: a small model trained on bars brings the
