@@ -207,6 +207,10 @@ enum Command {
         seed: u64,
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write each open-eye image whose pupil was missed or more than 5 px off into
+        /// this folder, with failures.json (the truth and the detector's answer).
+        #[arg(long)]
+        failures: Option<PathBuf>,
     },
     /// Renders and labels a Cornell-style grasp dataset of tabletop scenes seen by the
     /// hand's D435i (training objects only, unless --set names a held-out category).
@@ -793,7 +797,12 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::EyeEval { frames, seed, json } => {
+        Command::EyeEval {
+            frames,
+            seed,
+            json,
+            failures,
+        } => {
             check_output(json.as_deref())?;
             if frames == 0 {
                 bail!("--frames 0: nothing to evaluate");
@@ -801,6 +810,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             let opts = crate::eval::eye_eval::EyeEvalOptions {
                 frames,
                 seed,
+                failures,
                 ..Default::default()
             };
             let step = (frames / 20).max(1);

@@ -336,3 +336,59 @@ fn raw_depth_stream_shows_the_invalid_band_on_the_left() {
     );
     assert!(row[band + 5..].iter().all(|&d| d > 0));
 }
+
+/// Area of a closed polygon (shoelace).
+fn polygon_area(p: &[[f64; 2]]) -> f64 {
+    let n = p.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (p[i], p[(i + 1) % n]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum::<f64>()
+        .abs()
+        * 0.5
+}
+
+/// A large pupil seen steeply loses its far side behind the limbus: there the refracting
+/// point would lie off the corneal cap, and the camera's ray meets the sclera. The analytic
+/// outline counts those points as hidden, so a view it calls unoccluded shows the whole
+/// pupil in the render, and some steep views are found cut (lids held wide open here).
+#[test]
+fn the_limbus_hides_what_the_analytic_pupil_calls_hidden() {
+    let rig = Rig::default_rig().expect("rig");
+    let mut r = renderer();
+    let params = EyeParams {
+        pupil_radius_m: 0.004,
+        upper_lid_deg: 80.0,
+        lower_lid_deg: -80.0,
+        ..EyeParams::default()
+    };
+    let (side, centre, cams) = &rig.eyes[0];
+    let (mut whole, mut cut) = (0, 0);
+    for gy in [-0.35, 0.0, 0.35] {
+        for gz in [-0.35, 0.0, 0.35] {
+            let target = Point3::new(0.6, gy, gz);
+            let eye = EyeState::looking_at(params.clone(), *centre, *side, &target);
+            for (name, cam) in cams {
+                let Some(ap) = cam.apparent_pupil(&eye) else {
+                    continue;
+                };
+                let img = r.render_near_eye(cam, &eye, &quiet()).expect("render");
+                let rendered: f64 = img.pupil_coverage.iter().map(|&v| v as f64).sum();
+                let full = polygon_area(&ap.outline_px);
+                if ap.occluded_fraction == 0.0 {
+                    assert!(
+                        rendered > 0.97 * full,
+                        "{name} gaze {target:?}: called unoccluded, but {rendered:.0} of \
+                         {full:.0} px rendered"
+                    );
+                    whole += 1;
+                } else if rendered < 0.9 * full {
+                    cut += 1;
+                }
+            }
+        }
+    }
+    assert!(whole >= 4 && cut >= 1, "whole {whole}, cut {cut}");
+}

@@ -7,6 +7,7 @@
 //! apart: stray reflections as from glasses, the headset slipping 1 or 2 mm after
 //! calibration, and the smallest and largest pupils.
 
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Result;
@@ -30,6 +31,10 @@ pub struct EyeEvalOptions {
     /// Frames per simulated person (each is calibrated first).
     pub frames_per_person: usize,
     pub blink_share: f64,
+    /// Where to write the open-eye images (main frames) whose pupil was missed or found
+    /// more than 5 px off, with `failures.json` saying what the truth and the detector had,
+    /// and `eyes.json`, a row per eye's gaze estimate (error, confidences, occlusion).
+    pub failures: Option<PathBuf>,
 }
 
 impl Default for EyeEvalOptions {
@@ -39,6 +44,7 @@ impl Default for EyeEvalOptions {
             seed: 1,
             frames_per_person: 100,
             blink_share: 0.1,
+            failures: None,
         }
     }
 }
@@ -82,6 +88,42 @@ pub struct Robustness {
     pub covered_images: usize,
 }
 
+/// One open-eye image the detector missed or placed more than 5 px off (`--failures`).
+#[derive(Clone, Debug, Serialize)]
+pub struct Failure {
+    /// The image file, beside `failures.json`.
+    pub image: String,
+    pub frame: usize,
+    /// Camera index: eye * 2 + camera.
+    pub camera: usize,
+    pub pupil_radius_mm: f64,
+    pub occluded_fraction: f64,
+    pub truth_center_px: [f64; 2],
+    pub truth_semi_axes_px: [f64; 2],
+    /// The truth ellipse's major axis from image x (rad).
+    pub truth_angle_rad: f64,
+    /// The detector's ellipse, confidence, glints and reason, as `gazegrasp pupil` gives them.
+    pub detected: PupilObs,
+    /// Distance of the detected centre from the truth (px); absent when none was found.
+    pub error_px: Option<f64>,
+}
+
+/// One eye's refraction-mode gaze estimate on a main frame (`--failures`, `eyes.json`).
+#[derive(Clone, Debug, Serialize)]
+pub struct EyeRow {
+    pub frame: usize,
+    pub eye: usize,
+    pub error_deg: f64,
+    /// The two cameras' pupil confidences and the share of each pupil's outline hidden.
+    pub confidence: [f64; 2],
+    pub occluded_fraction: [f64; 2],
+    pub pupil_radius_mm: f64,
+    /// Glints matched to an LED, per camera.
+    pub matched_glints: [usize; 2],
+    /// The cornea centre's distance from the truth (mm).
+    pub cornea_error_mm: f64,
+}
+
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct EyeEvalReport {
     pub frames: usize,
@@ -93,6 +135,9 @@ pub struct EyeEvalReport {
     pub blink_rejection_rate: f64,
     pub gaze_error_deg_paper_model: Stat,
     pub gaze_error_deg_refraction: Stat,
+    /// The refraction mode's gaze error per simulated person (main frames), in order:
+    /// a calibration that went wrong shows as one person's error far above the rest.
+    pub gaze_error_deg_refraction_per_person: Vec<Stat>,
     pub ms_per_eye_image: f64,
     pub ms_per_gaze_estimate: f64,
     pub robustness: Robustness,
@@ -221,9 +266,16 @@ pub fn run(opts: &EyeEvalOptions, mut progress: impl FnMut(usize, usize)) -> Res
     let (mut slip1, mut slip2) = (Vec::new(), Vec::new());
     let (mut small, mut large) = (Vec::new(), Vec::new());
     let (mut cov_within, mut cov_n) = (0usize, 0usize);
+    let mut failures = Vec::new();
+    let mut eye_rows = Vec::new();
+    if let Some(dir) = &opts.failures {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| anyhow::anyhow!("--failures {}: {e}", dir.display()))?;
+    }
     let mut tc = rig.tracker_calib();
     let mut person: Vec<EyeParams> = Vec::new();
     let mut persons = 0;
+    let mut per_person: Vec<Vec<f64>> = Vec::new();
     for f in 0..opts.frames {
         if f % opts.frames_per_person.max(1) == 0 {
             let base = EyeParams::sample(&mut rng);
@@ -239,6 +291,7 @@ pub fn run(opts: &EyeEvalOptions, mut progress: impl FnMut(usize, usize)) -> Res
             tc = rig.tracker_calib();
             calibrate(&mut renderer, &rig, &mut tc, &person, &cfg)?;
             persons += 1;
+            per_person.push(Vec::new());
         }
         // This frame's conditions.
         let kind = f % 5; // 0-2 main, 3 glasses, 4 slip
@@ -344,6 +397,36 @@ pub fn run(opts: &EyeEvalOptions, mut progress: impl FnMut(usize, usize)) -> Res
                         cov_n += 1;
                         cov_within += ok as usize;
                     }
+                    if let (Some(dir), false) = (&opts.failures, ok) {
+                        let name = format!("frame{f:05}_cam{k}.png");
+                        let g = &imgs[k];
+                        let rgba: Vec<u8> = g
+                            .data
+                            .iter()
+                            .flat_map(|&v| {
+                                let b = (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+                                [b, b, b, 255]
+                            })
+                            .collect();
+                        crate::render::output::write_rgba(
+                            &dir.join(&name),
+                            g.width as u32,
+                            g.height as u32,
+                            &rgba,
+                        )?;
+                        failures.push(Failure {
+                            image: name,
+                            frame: f,
+                            camera: k,
+                            pupil_radius_mm: pupil_r * 1e3,
+                            occluded_fraction: truth.occluded_fraction,
+                            truth_center_px: truth.center_px,
+                            truth_semi_axes_px: truth.semi_axes_px,
+                            truth_angle_rad: truth.angle_rad,
+                            detected: o.clone(),
+                            error_px: err,
+                        });
+                    }
                 }
                 3 => {
                     gl_open += 1;
@@ -368,7 +451,33 @@ pub fn run(opts: &EyeEvalOptions, mut progress: impl FnMut(usize, usize)) -> Res
                 let err = angle_deg(&g.visual_axis, &truth);
                 match (kind, mode) {
                     (0..=2, GazeMode::Paper) => paper.push(err),
-                    (0..=2, GazeMode::Refraction) => refr.push(err),
+                    (0..=2, GazeMode::Refraction) => {
+                        refr.push(err);
+                        per_person.last_mut().expect("a person").push(err);
+                        if opts.failures.is_some() {
+                            let cams = &rig.eyes[i].2;
+                            let occ = |c: usize| {
+                                cams[c]
+                                    .1
+                                    .apparent_pupil(&eyes[i])
+                                    .map_or(1.0, |a| a.occluded_fraction)
+                            };
+                            eye_rows.push(EyeRow {
+                                frame: f,
+                                eye: i,
+                                error_deg: err,
+                                confidence: [obs[2 * i].confidence, obs[2 * i + 1].confidence],
+                                occluded_fraction: [occ(0), occ(1)],
+                                pupil_radius_mm: pupil_r * 1e3,
+                                matched_glints: g
+                                    .matched_glints
+                                    .clone()
+                                    .map(|m| m.iter().flatten().count()),
+                                cornea_error_mm: (g.cornea_center - eyes[i].cornea_center()).norm()
+                                    * 1e3,
+                            });
+                        }
+                    }
                     (3, GazeMode::Refraction) => gl_gaze.push(err),
                     (4, GazeMode::Refraction) if slip_mm < 1.5 => slip1.push(err),
                     (4, GazeMode::Refraction) => slip2.push(err),
@@ -377,6 +486,10 @@ pub fn run(opts: &EyeEvalOptions, mut progress: impl FnMut(usize, usize)) -> Res
             }
         }
         progress(f + 1, opts.frames);
+    }
+    if let Some(dir) = &opts.failures {
+        crate::io::write_json(&dir.join("failures.json"), &failures)?;
+        crate::io::write_json(&dir.join("eyes.json"), &eye_rows)?;
     }
     rb.glasses_detection_rate_5px = gl_within as f64 / gl_open.max(1) as f64;
     rb.glasses_pupil_error_px = Stat::of(gl_err);
@@ -397,6 +510,7 @@ pub fn run(opts: &EyeEvalOptions, mut progress: impl FnMut(usize, usize)) -> Res
         blink_rejection_rate: rejected as f64 / blinks.max(1) as f64,
         gaze_error_deg_paper_model: Stat::of(paper),
         gaze_error_deg_refraction: Stat::of(refr),
+        gaze_error_deg_refraction_per_person: per_person.into_iter().map(Stat::of).collect(),
         ms_per_eye_image: Stat::of(ms_img).median,
         ms_per_gaze_estimate: Stat::of(ms_gaze).median,
         robustness: rb,

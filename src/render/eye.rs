@@ -274,7 +274,7 @@ pub struct ApparentPupil {
     pub angle_rad: f64,
     /// The refracted outline itself (px).
     pub outline_px: Vec<[f64; 2]>,
-    /// Share of the outline hidden by the lids.
+    /// Share of the outline hidden by the lids or behind the limbus.
     pub occluded_fraction: f64,
 }
 
@@ -351,7 +351,11 @@ impl EyeCamera {
             let a = std::f64::consts::TAU * k as f64 / n as f64;
             let q = pc + (u * a.cos() + v * a.sin()) * eye.params.pupil_radius_m;
             let (s, px) = self.refracted_image(eye, &q)?;
-            if !eye.visible_from(&self.center(), &s) {
+            // Seen through the cornea only where the refracting point is on the corneal
+            // cap: beyond the limbus the ray meets the sclera (a steep view of a large
+            // pupil loses its far side there), and elsewhere the lids may cover it.
+            let on_cap = (s - eye.center).norm() >= eye.params.eyeball_radius_m;
+            if !on_cap || !eye.visible_from(&self.center(), &s) {
                 hidden += 1;
             }
             outline.push(px);
