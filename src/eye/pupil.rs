@@ -684,6 +684,7 @@ fn refine_local(
         ));
     }
     let dark_thr = d0 + (0.3 * (d1 - d0)).min((6.0 * sigma).max(0.06));
+    let min_step = (0.1 * (d1 - d0)).max(5.0 * sigma);
     // Edges with sub-pixel positions in a window around the coarse centre, as far as
     // the region's moment ellipse reaches (edges farther out are rejected below) and
     // inside the blurred box.
@@ -794,7 +795,9 @@ fn refine_local(
             }
             let inside = filled.sample(px - 2.5 * ux, py - 2.5 * uy) as f64;
             let outside = filled.sample(px + 2.5 * ux, py + 2.5 * uy) as f64;
-            if inside > dark_thr || outside < dark_thr {
+            // Where the pupil borders a dark iris or lid shadow the far side is not
+            // above the threshold: a clear step up from the pupil's level counts too.
+            if inside > dark_thr || (outside < dark_thr && outside - inside < min_step) {
                 continue;
             }
             if glint_list.iter().any(|g| {
@@ -1422,6 +1425,46 @@ mod tests {
             assert!((e.a - r).abs() < 0.3 && (e.b - r).abs() < 0.3, "{e:?}");
             assert!(o.confidence > 0.8);
         }
+    }
+
+    /// A pupil whose outline, over more than half its length, borders a dark band (the
+    /// iris's dark far side or the lid's shadow, as a steep view of a large pupil shows)
+    /// that is darker than the edge threshold but a clear step above the pupil: those
+    /// edges count, and the pupil is found where it is.
+    #[test]
+    fn a_pupil_against_a_dark_band_is_found() {
+        let (w, h, cx, cy, r) = (300usize, 240usize, 150.4, 118.7, 40.0);
+        let value = |x: f64, y: f64| {
+            let (dx, dy) = (x - cx, y - cy);
+            let d = dx.hypot(dy);
+            if d < r {
+                0.1
+            } else if d < r + 10.0 && dy < 0.3 * d {
+                0.152
+            } else {
+                0.5
+            }
+        };
+        let mut px = vec![0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut v = 0.0;
+                for s in 0..16 {
+                    let (sx, sy) = ((s % 4) as f64, (s / 4) as f64);
+                    v += value(
+                        x as f64 + (sx + 0.5) / 4.0 - 0.5,
+                        y as f64 + (sy + 0.5) / 4.0 - 0.5,
+                    );
+                }
+                px[y * w + x] = (v / 16.0) as f32;
+            }
+        }
+        let o = detect(&Gray::new(w, h, px).expect("size"), &PupilConfig::default());
+        let e = o
+            .ellipse
+            .unwrap_or_else(|| panic!("no pupil: {:?}", o.rejected));
+        assert!((e.cx - cx).hypot(e.cy - cy) < 0.5, "{e:?} vs {cx},{cy}");
+        assert!((e.a - r).abs() < 1.0 && (e.b - r).abs() < 1.0, "{e:?}");
     }
 
     #[test]
