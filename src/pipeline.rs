@@ -20,8 +20,8 @@ use crate::eye::gaze::Kappa;
 use crate::eye::image::Gray;
 use crate::eye::pupil::{detect_all, PupilConfig, PupilObs};
 use crate::eye::tracker::{
-    estimate_eye, gaze_ray, intersect_cloud, FixationConfig, FixationFilter, GazeMode, GazeRay,
-    TrackerCalib,
+    calibrate_cornea_radii, estimate_eye, gaze_ray, intersect_cloud, FixationConfig,
+    FixationFilter, GazeMode, GazeRay, TrackerCalib,
 };
 use crate::fusion::{
     choose, grasp_in_base, not_table, support_plane, surface_region, AngleSource, Choice,
@@ -358,14 +358,15 @@ impl<'m> Pipeline<'m> {
         detect_all(&frame.images, &self.cfg.pupil)
     }
 
-    /// The user's calibration: fixating each target, per eye and mode, the optical axes
-    /// and cornea centres give kappa.
+    /// The user's calibration: fixating each target, the glints give each eye's corneal
+    /// radius, and then, per eye and mode, the optical axes and cornea centres give kappa.
     pub fn calibrate<R: Sensors>(&mut self, rig: &mut R) -> Result<(), PipelineError> {
         let base_from_head = rig.base_from_head()?;
         let head_from_base = base_from_head.inverse();
         let n_eyes = self.calib.tracker.eyes.len();
-        // samples[eye][mode]
-        let mut samples = vec![[Vec::new(), Vec::new()]; n_eyes];
+        // The fixation frames' observations and targets, then each eye's corneal radius
+        // from all of them, then kappa (samples[eye][mode]).
+        let mut frames = Vec::new();
         for t in &self.cfg.calibration_targets {
             let target = Point3::from(*t);
             rig.show_target(Some(target))?;
@@ -375,24 +376,29 @@ impl<'m> Pipeline<'m> {
                 if f < self.cfg.calibration_skip {
                     continue;
                 }
-                let obs = self.observe(&frame);
-                for (i, e) in self.calib.tracker.eyes.iter().enumerate() {
-                    let (Some(a), Some(b)) = (obs.get(2 * i), obs.get(2 * i + 1)) else {
-                        continue;
-                    };
-                    for (m, mode) in [GazeMode::Paper, GazeMode::Refraction].iter().enumerate() {
-                        if let Some(g) = estimate_eye(e, &self.calib.tracker, [a, b], *mode) {
-                            samples[i][m].push((
-                                g.optical_axis.into_inner(),
-                                g.cornea_center,
-                                target_head,
-                            ));
-                        }
+                frames.push((self.observe(&frame), target_head));
+            }
+        }
+        rig.show_target(None)?;
+        let all: Vec<&[PupilObs]> = frames.iter().map(|(o, _)| o.as_slice()).collect();
+        calibrate_cornea_radii(&mut self.calib.tracker, &all);
+        let mut samples = vec![[Vec::new(), Vec::new()]; n_eyes];
+        for (obs, target_head) in &frames {
+            for (i, e) in self.calib.tracker.eyes.iter().enumerate() {
+                let (Some(a), Some(b)) = (obs.get(2 * i), obs.get(2 * i + 1)) else {
+                    continue;
+                };
+                for (m, mode) in [GazeMode::Paper, GazeMode::Refraction].iter().enumerate() {
+                    if let Some(g) = estimate_eye(e, &self.calib.tracker, [a, b], *mode) {
+                        samples[i][m].push((
+                            g.optical_axis.into_inner(),
+                            g.cornea_center,
+                            *target_head,
+                        ));
                     }
                 }
             }
         }
-        rig.show_target(None)?;
         for (i, s) in samples.iter().enumerate() {
             let k = |m: usize| -> Result<Kappa, PipelineError> {
                 if s[m].len() < 3 {

@@ -38,18 +38,19 @@ fn eye_eval_meets_its_bounds_on_a_fixed_seed() {
         assert!(f(&[key]).is_finite(), "{key}");
     }
     // Bounds this tracker meets today on this seed (the targets are in
-    // README.md; here 0.04 / 0.16 px, 0.98, 0.38 / 0.93 deg on 45 eyes).
+    // README.md; here 0.04 / 0.16 px, 0.98, 0.07 / 0.16 deg on 46 eyes).
     assert!(f(&["pupil_error_px", "median"]) <= 0.3);
     assert!(f(&["pupil_error_px", "p95"]) <= 1.0);
     assert!(f(&["blink_rejection_rate"]) >= 0.99);
     assert!(f(&["detection_rate_5px"]) >= 0.95);
     let refr = f(&["gaze_error_deg_refraction", "median"]);
     let paper = f(&["gaze_error_deg_paper_model", "median"]);
-    // The target is 0.5; 0.13 here with the refined glints and the pupil disc (0.3
-    // before them).
-    assert!(refr <= 0.25, "refraction-mode gaze error {refr} deg");
+    // The targets are 0.5 and 1.0; here 0.07 / 0.16 with the calibrated corneal radius
+    // fixing the cornea centre's depth (a median of 0.13 before, 0.3 before the refined glints
+    // and the pupil disc).
+    assert!(refr <= 0.15, "refraction-mode gaze error {refr} deg");
     let p95 = f(&["gaze_error_deg_refraction", "p95"]);
-    assert!(p95 <= 1.5, "refraction-mode gaze error p95 {p95} deg");
+    assert!(p95 <= 1.0, "refraction-mode gaze error p95 {p95} deg");
     // Most open eyes get an estimate: the glints must be in view (with the cameras
     // lower, most straight-ahead frames had none and gave no gaze).
     let eyes = f(&["gaze_error_deg_refraction", "n"]);

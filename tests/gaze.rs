@@ -396,3 +396,97 @@ fn an_eye_whose_observations_disagree_gives_no_estimate() {
         );
     }
 }
+
+/// With the user's corneal radius the glints' reflections fix the cornea centre where the
+/// glint planes leave its depth loose, and the radius is found from a few fixations:
+/// analytic glints of an eye whose cornea is 7.55 mm (the model's is 7.8), the radius
+/// calibrated from five views, then each view's centre, moved 0.4 mm towards the cameras,
+/// brought back from two glints a camera.
+#[test]
+fn the_corneal_radius_is_calibrated_and_the_reflections_fix_the_centre() {
+    use gazegrasp::eye::ellipse::Ellipse;
+    use gazegrasp::eye::pupil::{GlintObs, PupilObs};
+    use gazegrasp::eye::tracker::{calibrate_cornea_radius, cornea_center_reflection};
+    let rig = Rig::default_rig().expect("rig");
+    let tc = rig.tracker_calib();
+    let params = EyeParams {
+        cornea_radius_m: 0.00755,
+        ..EyeParams::default()
+    };
+    let (side, centre, cams) = &rig.eyes[0];
+    let calib = &tc.eyes[0];
+    let cam_calibs = [&calib.cameras[0], &calib.cameras[1]];
+    let mut frames: Vec<[PupilObs; 2]> = Vec::new();
+    let mut eyes = Vec::new();
+    for (yaw, pitch) in [
+        (0.0f64, 0.0f64),
+        (-12.0, 8.0),
+        (12.0, 8.0),
+        (-12.0, -8.0),
+        (12.0, -8.0),
+    ] {
+        let (y, p) = (yaw.to_radians(), pitch.to_radians());
+        let target = centre + Vector3::new(y.cos() * p.cos(), y.sin() * p.cos(), p.sin()) * 0.7;
+        let eye = EyeState::looking_at(params.clone(), *centre, *side, &Point3::from(target));
+        let obs = |k: usize| {
+            let cam = &cams[k].1;
+            let ap = cam.apparent_pupil(&eye).expect("pupil");
+            PupilObs {
+                ellipse: Some(Ellipse {
+                    cx: ap.center_px[0],
+                    cy: ap.center_px[1],
+                    a: ap.semi_axes_px[0],
+                    b: ap.semi_axes_px[1],
+                    angle_rad: ap.angle_rad,
+                }),
+                confidence: 1.0,
+                glints: cam
+                    .glints(&eye)
+                    .iter()
+                    .filter(|g| g.visible)
+                    .map(|g| GlintObs {
+                        x: g.image_px[0],
+                        y: g.image_px[1],
+                        area_px: 12,
+                    })
+                    .collect(),
+                coarse: None,
+                rejected: None,
+            }
+        };
+        frames.push([obs(0), obs(1)]);
+        eyes.push(eye);
+    }
+    let views: Vec<[&PupilObs; 2]> = frames.iter().map(|f| [&f[0], &f[1]]).collect();
+    let r = calibrate_cornea_radius(calib, &tc, &views).expect("a radius");
+    assert!((r - 0.00755).abs() < 1e-6, "calibrated radius {r}");
+    let towards = (cam_calibs[0].center().coords + cam_calibs[1].center().coords) * 0.5;
+    let mut checked = 0;
+    for eye in &eyes {
+        // Each camera's first two visible glints, by LED.
+        let two = |k: usize| {
+            let gl = cams[k].1.glints(eye);
+            let mut left = 2;
+            (0..cams[k].1.leds.len())
+                .map(|i| {
+                    let g = gl.iter().find(|g| g.led == i && g.visible)?;
+                    (left > 0).then(|| {
+                        left -= 1;
+                        g.image_px
+                    })
+                })
+                .collect::<Vec<_>>()
+        };
+        let (m0, m1) = (two(0), two(1));
+        if m0.iter().flatten().count() < 2 || m1.iter().flatten().count() < 2 {
+            continue;
+        }
+        let truth = eye.cornea_center();
+        let c0 = truth + (Point3::from(towards) - truth).normalize() * 0.0004;
+        let c = cornea_center_reflection(cam_calibs, [&m0, &m1], &c0, r).expect("refined");
+        let err = (c - truth).norm();
+        assert!(err < 1e-6, "cornea centre {:.4} mm off", err * 1e3);
+        checked += 1;
+    }
+    assert!(checked >= 4, "only {checked} views had two glints a camera");
+}

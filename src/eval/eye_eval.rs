@@ -17,7 +17,7 @@ use serde::Serialize;
 use crate::eye::gaze::Kappa;
 use crate::eye::image::Gray;
 use crate::eye::pupil::{detect, detect_all, PupilConfig, PupilObs};
-use crate::eye::tracker::{estimate_eye, gaze_ray, GazeMode, TrackerCalib};
+use crate::eye::tracker::{calibrate_cornea_radii, estimate_eye, gaze_ray, GazeMode, TrackerCalib};
 use crate::render::eye::{EyeParams, EyeState};
 use crate::render::near_eye::NearEyeSettings;
 use crate::render::rig::Rig;
@@ -194,7 +194,8 @@ fn render(
     Ok(out)
 }
 
-/// Calibrates one person's kappa (both modes, both eyes) on five targets.
+/// Calibrates one person on five targets: each eye's corneal radius, then kappa (both
+/// modes, both eyes).
 fn calibrate(
     renderer: &mut Renderer,
     rig: &Rig,
@@ -202,7 +203,7 @@ fn calibrate(
     params: &[EyeParams],
     cfg: &PupilConfig,
 ) -> Result<()> {
-    let mut samples = vec![[Vec::new(), Vec::new()]; tc.eyes.len()];
+    let mut frames = Vec::new();
     for (yaw, pitch) in [
         (0.0, 0.0),
         (-12.0, 8.0),
@@ -230,11 +231,17 @@ fn calibrate(
                 },
             )?;
             let obs: Vec<PupilObs> = imgs.iter().map(|g| detect(g, cfg)).collect();
-            for (i, e) in tc.eyes.iter().enumerate() {
-                for (m, mode) in [GazeMode::Paper, GazeMode::Refraction].iter().enumerate() {
-                    if let Some(g) = estimate_eye(e, tc, [&obs[2 * i], &obs[2 * i + 1]], *mode) {
-                        samples[i][m].push((g.optical_axis.into_inner(), g.cornea_center, target));
-                    }
+            frames.push((obs, target));
+        }
+    }
+    let all: Vec<&[PupilObs]> = frames.iter().map(|(o, _)| o.as_slice()).collect();
+    calibrate_cornea_radii(tc, &all);
+    let mut samples = vec![[Vec::new(), Vec::new()]; tc.eyes.len()];
+    for (obs, target) in &frames {
+        for (i, e) in tc.eyes.iter().enumerate() {
+            for (m, mode) in [GazeMode::Paper, GazeMode::Refraction].iter().enumerate() {
+                if let Some(g) = estimate_eye(e, tc, [&obs[2 * i], &obs[2 * i + 1]], *mode) {
+                    samples[i][m].push((g.optical_axis.into_inner(), g.cornea_center, *target));
                 }
             }
         }

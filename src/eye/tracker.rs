@@ -34,6 +34,11 @@ pub struct EyeCalib {
     pub rotation_center_head: Point3<f64>,
     pub kappa_paper: Kappa,
     pub kappa_refraction: Kappa,
+    /// The user's corneal radius, from the calibration ([`calibrate_cornea_radius`]).
+    /// While `None` the cornea model's radius is taken and the cornea centre is the
+    /// glint planes' point alone; once set, the refraction mode refines the centre by the
+    /// glints' reflections ([`cornea_center_reflection`]).
+    pub cornea_radius_m: Option<f64>,
 }
 
 #[derive(Clone, Debug)]
@@ -132,6 +137,205 @@ pub fn predict_glint(
     (p.z > 1e-6).then(|| [cam.fx * p.x / p.z + cam.cx, cam.fy * p.y / p.z + cam.cy])
 }
 
+/// Each matched glint's miss (x and y, pixels) from where a spherical cornea of radius
+/// `r` centred at `c` reflects its LED; `None` where a reflection falls behind a camera.
+fn glint_residuals(
+    cams: [&EyeCameraCalib; 2],
+    matched: [&[Option<[f64; 2]>]; 2],
+    c: &Point3<f64>,
+    r: f64,
+    out: &mut Vec<f64>,
+) -> Option<()> {
+    out.clear();
+    for (cam, m) in cams.iter().zip(matched) {
+        for (led, g) in cam.leds_head.iter().zip(m.iter()) {
+            if let Some(g) = g {
+                let p = predict_glint(cam, led, c, r)?;
+                out.push(p[0] - g[0]);
+                out.push(p[1] - g[1]);
+            }
+        }
+    }
+    Some(())
+}
+
+/// The cornea centre moved to where a spherical cornea of radius `r` reflects each
+/// matched LED onto its glint: damped Gauss-Newton on the glints' reprojection error in
+/// pixels, from `c0`, the glint planes' point. The planes fix the centre without the
+/// radius, but along the cameras' common direction only as well as the two nearby
+/// cameras triangulate it; the reflections' spread fixes that depth once the user's
+/// radius is known. `None` with fewer than four glints, a reflection behind a camera at
+/// `c0`, no improvement on it, or a centre moved more than a millimetre (a wrong glint
+/// pulling it away rather than a loose depth).
+pub fn cornea_center_reflection(
+    cams: [&EyeCameraCalib; 2],
+    matched: [&[Option<[f64; 2]>]; 2],
+    c0: &Point3<f64>,
+    r: f64,
+) -> Option<Point3<f64>> {
+    let cost = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>();
+    let mut f = Vec::new();
+    glint_residuals(cams, matched, c0, r, &mut f)?;
+    if f.len() < 8 {
+        return None;
+    }
+    let start = cost(&f);
+    let (mut c, mut lambda) = (*c0, 1e-3);
+    let (mut fp, mut trial) = (Vec::new(), Vec::new());
+    // A micrometre: far above the fixed point's precision, far below the errors sought.
+    let h = 1e-6;
+    'descent: for _ in 0..8 {
+        let mut jac = [vec![0.0; f.len()], vec![0.0; f.len()], vec![0.0; f.len()]];
+        for (k, col) in jac.iter_mut().enumerate() {
+            let mut cp = c;
+            cp[k] += h;
+            if glint_residuals(cams, matched, &cp, r, &mut fp).is_none() {
+                break 'descent;
+            }
+            for ((j, a), b) in col.iter_mut().zip(&fp).zip(&f) {
+                *j = (a - b) / h;
+            }
+        }
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let a = nalgebra::Matrix3::from_fn(|i, j| dot(&jac[i], &jac[j]));
+        let b = Vector3::from_fn(|i, _| -dot(&jac[i], &f));
+        let mut stepped = None;
+        for _ in 0..6 {
+            let mut damped = a;
+            for i in 0..3 {
+                damped[(i, i)] *= 1.0 + lambda;
+            }
+            let Some(inv) = damped.try_inverse() else {
+                break 'descent;
+            };
+            let step = inv * b;
+            let next = c + step;
+            if glint_residuals(cams, matched, &next, r, &mut trial).is_some()
+                && cost(&trial) < cost(&f)
+            {
+                stepped = Some((next, step.norm()));
+                break;
+            }
+            lambda *= 10.0;
+        }
+        let Some((next, len)) = stepped else { break };
+        c = next;
+        std::mem::swap(&mut f, &mut trial);
+        lambda = (lambda * 0.3).max(1e-9);
+        // A tenth of a micrometre: well inside the glints' noise.
+        if len < 1e-7 {
+            break;
+        }
+    }
+    (cost(&f) < start && (c - c0).norm() < 1e-3).then_some(c)
+}
+
+/// The user's corneal radius from calibration frames (each eye's two observations): in
+/// each frame whose glints match at least three LEDs in each camera, the glint planes fix
+/// the cornea centre without the radius, and the radius is the one whose reflections of
+/// the LEDs from those centres land nearest the glints (a golden-section search over
+/// 6-10 mm; people's corneas are about 7.5-8.1). `None` with fewer than three such
+/// frames, or a best radius at the search's ends (below 6.1 or above 9.9 mm).
+pub fn calibrate_cornea_radius(
+    calib: &EyeCalib,
+    tc: &TrackerCalib,
+    frames: &[[&PupilObs; 2]],
+) -> Option<f64> {
+    let cams = [&calib.cameras[0], &calib.cameras[1]];
+    let sets: Vec<_> = frames
+        .iter()
+        .filter_map(|obs| glint_cornea(calib, tc, *obs, tc.cornea.radius_m))
+        .filter(|(_, m)| m.iter().all(|m| m.iter().flatten().count() >= 3))
+        .collect();
+    if sets.len() < 3 {
+        return None;
+    }
+    let mut v = Vec::new();
+    let mut cost = |r: f64| {
+        sets.iter()
+            .map(
+                |(c, m)| match glint_residuals(cams, [&m[0], &m[1]], c, r, &mut v) {
+                    Some(()) => v.iter().map(|x| x * x).sum::<f64>(),
+                    None => f64::INFINITY,
+                },
+            )
+            .sum::<f64>()
+    };
+    let (mut lo, mut hi) = (0.006, 0.010);
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+    let (mut f1, mut f2) = (cost(x1), cost(x2));
+    // 4 mm to a micrometre.
+    while hi - lo > 1e-6 {
+        if f1 < f2 {
+            (hi, x2, f2) = (x2, x1, f1);
+            x1 = hi - g * (hi - lo);
+            f1 = cost(x1);
+        } else {
+            (lo, x1, f1) = (x1, x2, f2);
+            x2 = lo + g * (hi - lo);
+            f2 = cost(x2);
+        }
+    }
+    let r = 0.5 * (lo + hi);
+    (cost(r).is_finite() && r > 0.0061 && r < 0.0099).then_some(r)
+}
+
+/// Sets each eye's corneal radius ([`calibrate_cornea_radius`]) from calibration frames,
+/// each the four images' observations (eye `i`'s cameras at `2i` and `2i + 1`); an eye
+/// whose frames do not fix it gets none (the model's, as before any calibration), not
+/// an earlier user's.
+pub fn calibrate_cornea_radii(tc: &mut TrackerCalib, frames: &[&[PupilObs]]) {
+    for i in 0..tc.eyes.len() {
+        let views: Vec<[&PupilObs; 2]> = frames
+            .iter()
+            .filter_map(|o| Some([o.get(2 * i)?, o.get(2 * i + 1)?]))
+            .collect();
+        // The search places centres with the model's radius, not an earlier user's.
+        tc.eyes[i].cornea_radius_m = None;
+        tc.eyes[i].cornea_radius_m = calibrate_cornea_radius(&tc.eyes[i], tc, &views);
+    }
+}
+
+/// Per camera, each LED's matched glint (pixels), where one was.
+type Matched = [Vec<Option<[f64; 2]>>; 2];
+
+/// The cornea centre from the glints (the planes' point, [`cornea_center`]) and the
+/// glints matched to LEDs, with those it dropped removed: first matched loosely around
+/// a centre placed from the pupil rays and the nominal eye, then tightly around the
+/// centre found.
+fn glint_cornea(
+    calib: &EyeCalib,
+    tc: &TrackerCalib,
+    obs: [&PupilObs; 2],
+    r: f64,
+) -> Option<(Point3<f64>, Matched)> {
+    let e0 = obs[0].ellipse.as_ref()?;
+    let e1 = obs[1].ellipse.as_ref()?;
+    let cams = [&calib.cameras[0], &calib.cameras[1]];
+    // A first cornea centre: the pupil rays meet near the apparent pupil,
+    // about 9 mm out from the rotation centre along the axis.
+    let p = closest_point(
+        (cams[0].center(), cams[0].ray([e0.cx, e0.cy])),
+        (cams[1].center(), cams[1].ray([e1.cx, e1.cy])),
+    )?;
+    let axis0 = (p - calib.rotation_center_head).try_normalize(1e-9)?;
+    let mut c = calib.rotation_center_head + axis0 * tc.rotation_to_cornea_m;
+    let mut matched: [Vec<Option<[f64; 2]>>; 2] = [Vec::new(), Vec::new()];
+    for tol in [30.0, 6.0] {
+        for i in 0..2 {
+            matched[i] = match_glints(cams[i], &c, r, &obs[i].glints, tol, tc.min_glint_area_ratio);
+        }
+        let (centre, dropped) =
+            cornea_center(cams, [&matched[0], &matched[1]], tc.max_glint_residual_px)?;
+        for (cam, led) in dropped {
+            matched[cam][led] = None;
+        }
+        c = centre;
+    }
+    Some((c, matched))
+}
+
 /// Assigns detected glints to the camera's LEDs: each LED takes the nearest
 /// unclaimed glint within `tol_px` of its prediction, closest pairs first. Of three
 /// or more matched, those with less than `min_area_ratio` of the median area are
@@ -202,33 +406,26 @@ pub fn estimate_eye(
     let e1 = obs[1].ellipse.as_ref()?;
     let pupils = [[e0.cx, e0.cy], [e1.cx, e1.cy]];
     let cams = [&calib.cameras[0], &calib.cameras[1]];
-    let r = tc.cornea.radius_m;
-    // A first cornea centre: the pupil rays meet near the apparent pupil,
-    // about 9 mm out from the rotation centre along the axis.
-    let p = closest_point(
-        (cams[0].center(), cams[0].ray(pupils[0])),
-        (cams[1].center(), cams[1].ray(pupils[1])),
-    )?;
-    let axis0 = (p - calib.rotation_center_head).try_normalize(1e-9)?;
-    let mut c = calib.rotation_center_head + axis0 * tc.rotation_to_cornea_m;
-    let mut matched: [Vec<Option<[f64; 2]>>; 2] = [Vec::new(), Vec::new()];
-    for tol in [30.0, 6.0] {
-        for i in 0..2 {
-            matched[i] = match_glints(cams[i], &c, r, &obs[i].glints, tol, tc.min_glint_area_ratio);
+    let cornea = CorneaModel {
+        radius_m: calib.cornea_radius_m.unwrap_or(tc.cornea.radius_m),
+        ..tc.cornea
+    };
+    let (mut c, matched) = glint_cornea(calib, tc, obs, cornea.radius_m)?;
+    // With the user's radius, the reflections fix the centre's depth as well (the
+    // refraction mode only: the paper's mode stays the paper's method).
+    if calib.cornea_radius_m.is_some() && mode == GazeMode::Refraction {
+        if let Some(better) =
+            cornea_center_reflection(cams, [&matched[0], &matched[1]], &c, cornea.radius_m)
+        {
+            c = better;
         }
-        let (centre, dropped) =
-            cornea_center(cams, [&matched[0], &matched[1]], tc.max_glint_residual_px)?;
-        for (cam, led) in dropped {
-            matched[cam][led] = None;
-        }
-        c = centre;
     }
     // The four observations must agree on one eye: the two pupil rays, refracted into
     // the cornea found from the glints, meet near each other about the pupil's depth in
     // front of the cornea centre. A pupil misfitted in one camera (a lid-cut pupil, the
     // iris's edge) or a wrong glint breaks this, and the eye gives no estimate rather
     // than a wrong one.
-    let rays = pupil_rays_refracted(cams, &c, pupils, &tc.cornea)?;
+    let rays = pupil_rays_refracted(cams, &c, pupils, &cornea)?;
     let pupil = closest_point(rays[0], rays[1])?;
     let depth = (pupil - c).norm();
     if line_gap(rays[0], rays[1]) > tc.max_pupil_ray_gap_m
@@ -240,7 +437,7 @@ pub fn estimate_eye(
         GazeMode::Refraction => {
             // Traced back onto the pupil's plane, the two ellipses must be one circle: an
             // ellipse fitted to a lid-cut arc gives a circle of another size.
-            let disc = pupil_disc_refracted(cams, &c, [e0, e1], pupil, &tc.cornea)?;
+            let disc = pupil_disc_refracted(cams, &c, [e0, e1], pupil, &cornea)?;
             if disc.radius_disagreement > tc.max_pupil_radius_disagreement {
                 return None;
             }

@@ -257,6 +257,7 @@ impl Rig {
                     rotation_center_head: *centre,
                     kappa_paper: Kappa::default(),
                     kappa_refraction: Kappa::default(),
+                    cornea_radius_m: None,
                 }
             })
             .collect();
