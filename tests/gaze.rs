@@ -330,45 +330,52 @@ fn kappa_calibration_from_five_fixations_recovers_the_visual_axis() {
     assert!(err < 0.3, "visual axis off by {err} deg");
 }
 
+/// What a perfect detector would report for `eye` in `cam`: the analytic pupil ellipse
+/// (its centre moved by `shift` px) and every visible glint.
+fn analytic_obs(
+    cam: &gazegrasp::render::eye::EyeCamera,
+    eye: &EyeState,
+    shift: [f64; 2],
+) -> gazegrasp::eye::pupil::PupilObs {
+    use gazegrasp::eye::ellipse::Ellipse;
+    use gazegrasp::eye::pupil::{GlintObs, PupilObs};
+    let ap = cam.apparent_pupil(eye).expect("pupil in view");
+    PupilObs {
+        ellipse: Some(Ellipse {
+            cx: ap.center_px[0] + shift[0],
+            cy: ap.center_px[1] + shift[1],
+            a: ap.semi_axes_px[0],
+            b: ap.semi_axes_px[1],
+            angle_rad: ap.angle_rad,
+        }),
+        confidence: 1.0,
+        glints: cam
+            .glints(eye)
+            .iter()
+            .filter(|g| g.visible)
+            .map(|g| GlintObs {
+                x: g.image_px[0],
+                y: g.image_px[1],
+                area_px: 4,
+            })
+            .collect(),
+        coarse: Some(ap.center_px),
+        rejected: None,
+    }
+}
+
 /// The tracker takes one eye's four observations only when they agree on one eye: with
 /// the analytic pupils and glints it gives the optical axis; with one camera's pupil
 /// misplaced (a misfit) it gives no estimate rather than a wrong one.
 #[test]
 fn an_eye_whose_observations_disagree_gives_no_estimate() {
-    use gazegrasp::eye::ellipse::Ellipse;
-    use gazegrasp::eye::pupil::{GlintObs, PupilObs};
     use gazegrasp::eye::tracker::{estimate_eye, GazeMode};
     let rig = Rig::default_rig().expect("rig");
     let tc = rig.tracker_calib();
     let (side, centre, cams) = &rig.eyes[0];
     let target = Point3::from(centre + Vector3::new(0.6, 0.05, -0.05));
     let eye = EyeState::looking_at(EyeParams::default(), *centre, *side, &target);
-    let obs = |k: usize, shift: [f64; 2]| -> PupilObs {
-        let cam = &cams[k].1;
-        let ap = cam.apparent_pupil(&eye).expect("pupil in view");
-        PupilObs {
-            ellipse: Some(Ellipse {
-                cx: ap.center_px[0] + shift[0],
-                cy: ap.center_px[1] + shift[1],
-                a: ap.semi_axes_px[0],
-                b: ap.semi_axes_px[1],
-                angle_rad: ap.angle_rad,
-            }),
-            confidence: 1.0,
-            glints: cam
-                .glints(&eye)
-                .iter()
-                .filter(|g| g.visible)
-                .map(|g| GlintObs {
-                    x: g.image_px[0],
-                    y: g.image_px[1],
-                    area_px: 4,
-                })
-                .collect(),
-            coarse: Some(ap.center_px),
-            rejected: None,
-        }
-    };
+    let obs = |k: usize, shift: [f64; 2]| analytic_obs(&cams[k].1, &eye, shift);
     let good = estimate_eye(
         &tc.eyes[0],
         &tc,
@@ -404,8 +411,7 @@ fn an_eye_whose_observations_disagree_gives_no_estimate() {
 /// brought back from two glints a camera.
 #[test]
 fn the_corneal_radius_is_calibrated_and_the_reflections_fix_the_centre() {
-    use gazegrasp::eye::ellipse::Ellipse;
-    use gazegrasp::eye::pupil::{GlintObs, PupilObs};
+    use gazegrasp::eye::pupil::PupilObs;
     use gazegrasp::eye::tracker::{calibrate_cornea_radius, cornea_center_reflection};
     let rig = Rig::default_rig().expect("rig");
     let tc = rig.tracker_calib();
@@ -428,32 +434,7 @@ fn the_corneal_radius_is_calibrated_and_the_reflections_fix_the_centre() {
         let (y, p) = (yaw.to_radians(), pitch.to_radians());
         let target = centre + Vector3::new(y.cos() * p.cos(), y.sin() * p.cos(), p.sin()) * 0.7;
         let eye = EyeState::looking_at(params.clone(), *centre, *side, &Point3::from(target));
-        let obs = |k: usize| {
-            let cam = &cams[k].1;
-            let ap = cam.apparent_pupil(&eye).expect("pupil");
-            PupilObs {
-                ellipse: Some(Ellipse {
-                    cx: ap.center_px[0],
-                    cy: ap.center_px[1],
-                    a: ap.semi_axes_px[0],
-                    b: ap.semi_axes_px[1],
-                    angle_rad: ap.angle_rad,
-                }),
-                confidence: 1.0,
-                glints: cam
-                    .glints(&eye)
-                    .iter()
-                    .filter(|g| g.visible)
-                    .map(|g| GlintObs {
-                        x: g.image_px[0],
-                        y: g.image_px[1],
-                        area_px: 12,
-                    })
-                    .collect(),
-                coarse: None,
-                rejected: None,
-            }
-        };
+        let obs = |k: usize| analytic_obs(&cams[k].1, &eye, [0.0, 0.0]);
         frames.push([obs(0), obs(1)]);
         eyes.push(eye);
     }
