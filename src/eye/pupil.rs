@@ -6,7 +6,7 @@
 //! inner side), and a robust ellipse fit (direct least squares inside
 //! RANSAC) with a confidence.
 
-use super::ellipse::{fit, Conic, Ellipse};
+use super::ellipse::{fit, through_five, Conic, Ellipse};
 use super::image::{Gray, Moments};
 use crate::rng::Rng;
 use serde::{Deserialize, Serialize};
@@ -715,6 +715,10 @@ fn refine_local(
         filled.blur_box_into(1.0, whole, &mut sm);
     }
     let grad = sm.gradients_box(x0 - 2, y0 - 2, x1 + 3, y1 + 3);
+    let (ggx, ggy, gmag) = grad.parts();
+    let gw = grad.width;
+    // The pixel nearest a step `t` (at most 1) from a pixel: `(x + t).round()`, half up.
+    let step = |t: f64| (t >= 0.5) as isize - (t < -0.5) as isize;
     let mut pts: Vec<[f64; 2]> = Vec::new();
     let (ca, sa) = (prior.angle_rad.cos(), prior.angle_rad.sin());
     let (ia, ib) = (1.0 / prior.a, 1.0 / prior.b.max(1.0));
@@ -760,16 +764,19 @@ fn refine_local(
             if rho2 < rho_lo || rho2 > rho_hi {
                 continue;
             }
-            let m0 = grad.mag(x, y);
+            let i = (y - grad.y0) * gw + (x - grad.x0);
+            let m0 = gmag[i];
             if m0 < 0.01 {
                 continue;
             }
-            let (gx, gy) = grad.at(x, y);
-            let (ux, uy) = ((gx / m0) as f64, (gy / m0) as f64);
-            // Non-maximum suppression along the gradient, with a parabola
-            // through the three magnitudes for the sub-pixel position.
-            let mp = grad.mag_near(x as f64 + ux, y as f64 + uy);
-            let mn = grad.mag_near(x as f64 - ux, y as f64 - uy);
+            let (ux, uy) = ((ggx[i] / m0) as f64, (ggy[i] / m0) as f64);
+            // Non-maximum suppression along the gradient against the pixels nearest a
+            // step along it either way (the window lies 2 px inside the gradients' box),
+            // with a parabola through the three magnitudes for the sub-pixel position.
+            let (sx, sy) = (step(ux), step(uy));
+            let at = |dx: isize, dy: isize| gmag[(i as isize + dy * gw as isize + dx) as usize];
+            let mp = at(sx, sy) as f64;
+            let mn = at(step(-ux), step(-uy)) as f64;
             if !(m0 as f64 >= mp && m0 as f64 > mn) {
                 continue;
             }
@@ -822,12 +829,14 @@ fn refine_local(
     // best model's inlier share (the standard adaptive stop), after at least 80.
     let mut needed = cfg.ransac_iterations;
     let mut k = 0;
+    let (xs, ys): (Vec<f64>, Vec<f64>) = pts.iter().map(|p| (p[0], p[1])).unzip();
     while k < needed.min(cfg.ransac_iterations) {
         k += 1;
-        let sample: Vec<[f64; 2]> = (0..5)
-            .map(|_| pts[(rng.next_u64() % pts.len() as u64) as usize])
-            .collect();
-        let Some(c) = fit(&sample) else { continue };
+        let sample: [[f64; 2]; 5] =
+            std::array::from_fn(|_| pts[(rng.next_u64() % pts.len() as u64) as usize]);
+        let Some(c) = through_five(&sample) else {
+            continue;
+        };
         let Some(e) = c.to_ellipse() else { continue };
         if e.a > r0 * 2.2
             || e.b < r0 * 0.4
@@ -836,19 +845,8 @@ fn refine_local(
         {
             continue;
         }
-        // Counting stops once the misses leave too few points to beat the best.
         let beat = best.as_ref().map_or(0, |b| b.1);
-        let (mut count, mut misses) = (0, 0);
-        for p in &pts {
-            if c.within(p[0], p[1], cfg.inlier_px) {
-                count += 1;
-            } else {
-                misses += 1;
-                if pts.len() - misses <= beat {
-                    break;
-                }
-            }
-        }
+        let count = count_within(&c, &xs, &ys, cfg.inlier_px, beat);
         if count > beat || best.is_none() {
             best = Some((c, count));
             // An all-inlier share of 1 gives ln 0 = -inf and 0 draws, of 0 gives -inf
@@ -910,6 +908,36 @@ fn refine_local(
     Ok((e, confidence, centre))
 }
 
+/// How many of the points `(xs[i], ys[i])` lie within `tol` of the conic
+/// ([`Conic::within`]), counted in blocks of sixteen (which vectorise); the count stops
+/// once the misses leave too few points to beat `beat`, and is then at most `beat`.
+fn count_within(c: &Conic, xs: &[f64], ys: &[f64], tol: f64, beat: usize) -> usize {
+    crate::wide::with_avx2(
+        #[inline(always)]
+        || {
+            let [a, b, cc, d, e, f] = c.0;
+            let t2 = tol * tol;
+            let (mut count, mut misses) = (0, 0);
+            for (bx, by) in xs.chunks(16).zip(ys.chunks(16)) {
+                let mut n = 0;
+                for (&x, &y) in bx.iter().zip(by) {
+                    let gx = 2.0 * a * x + b * y + d;
+                    let gy = b * x + 2.0 * cc * y + e;
+                    let v = a * x * x + b * x * y + cc * y * y + d * x + e * y + f;
+                    let g2 = gx * gx + gy * gy;
+                    n += (v * v < t2 * if g2 > 1e-24 { g2 } else { 1e-24 }) as usize;
+                }
+                count += n;
+                misses += bx.len() - n;
+                if xs.len() - misses <= beat {
+                    break;
+                }
+            }
+            count
+        },
+    )
+}
+
 /// Keeps, in each of `bins` equal sectors around `centre`, the edge points within `keep`
 /// px of the sector's innermost one. Seen from the pupil's centre its edge is the first
 /// dark-to-bright step (as in Starburst, Li et al. 2005); the lid margin or the iris's
@@ -921,12 +949,14 @@ fn innermost_edges(pts: &mut Vec<[f64; 2]>, centre: [f64; 2], bins: usize, keep:
         ((t / tau * bins as f64) as usize).min(bins - 1)
     };
     let radius = |p: &[f64; 2]| (p[0] - centre[0]).hypot(p[1] - centre[1]);
+    // Each point's sector and radius, once (two library calls a point).
+    let polar: Vec<(usize, f64)> = pts.iter().map(|p| (sector(p), radius(p))).collect();
     let mut inner = vec![f64::INFINITY; bins];
-    for p in pts.iter() {
-        let s = sector(p);
-        inner[s] = inner[s].min(radius(p));
+    for &(s, r) in &polar {
+        inner[s] = inner[s].min(r);
     }
-    pts.retain(|p| radius(p) <= inner[sector(p)] + keep);
+    let mut k = polar.iter();
+    pts.retain(|_| k.next().is_some_and(|&(s, r)| r <= inner[s] + keep));
 }
 
 /// The largest share of `pts` within `tol` px of one line (RANSAC over point pairs).
@@ -1046,51 +1076,58 @@ fn dark_region(img: &Gray, c: [f64; 2], seed_r: f64, max_r: f64, thr: f32) -> Op
         (o, (ci + reach + 1).min(n).max(o + 1) - o)
     };
     let ((ox, vw), (oy, vh)) = (span(c[0], w), span(c[1], h));
-    let mut seen = vec![false; vw * vh];
-    let at = |x: usize, y: usize| (y - oy) * vw + (x - ox);
-    let mut stack = vec![(sx0, sy0)];
-    seen[at(sx0, sy0)] = true;
-    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
-    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    let mut g = Grow {
+        img,
+        thr,
+        c,
+        r2: max_r * max_r,
+        seen: vec![false; vw * vh],
+        origin: (ox, oy),
+        seen_width: vw,
+    };
+    let at = g.index(sx0, sy0);
+    g.seen[at] = true;
+    // A scanline fill: the 4-connected region is found a row's run at a time. The seed
+    // is in the region whatever its cross; the runs beside a run are found from it.
+    let mut stack = vec![g.run(sx0, sy0)];
+    // The moments' sums are of whole numbers (exact in f64, in any order).
+    let (mut sx, mut sy, mut n) = (0u64, 0u64, 0u64);
+    let (mut sxx, mut syy, mut sxy) = (0u64, 0u64, 0u64);
     let mut capped = false;
-    while let Some((x, y)) = stack.pop() {
-        let (fx, fy) = (x as f64, y as f64);
-        sx += fx;
-        sy += fy;
-        sxx += fx * fx;
-        syy += fy * fy;
-        sxy += fx * fy;
-        n += 1.0;
-        for (nx, ny) in neighbours(x, y, w, h) {
-            let (fx, fy) = (nx as f64 - c[0], ny as f64 - c[1]);
-            if fx * fx + fy * fy > max_r * max_r {
-                capped = true;
+    while let Some((y, a, b)) = stack.pop() {
+        let (yu, len) = (y as u64, (b - a + 1) as u64);
+        let (a1, b1) = (a as u64, b as u64);
+        let sum_x = (a1 + b1) * len / 2;
+        let sq = |m: u64| m * (m + 1) * (2 * m + 1) / 6;
+        let sum_xx = sq(b1) - if a1 > 0 { sq(a1 - 1) } else { 0 };
+        n += len;
+        sx += sum_x;
+        sy += yu * len;
+        sxx += sum_xx;
+        syy += yu * yu * len;
+        sxy += yu * sum_x;
+        // Growth stops at `max_r` when a neighbour in the image lies beyond it: left and
+        // right of the run, or above and below it (farthest at the run's ends).
+        capped |= (a > 0 && g.beyond(a - 1, y)) || (b + 1 < w && g.beyond(b + 1, y));
+        for ny in [y.wrapping_sub(1), y + 1] {
+            if ny >= h {
                 continue;
             }
-            if seen[at(nx, ny)] {
-                continue;
-            }
-            // Grow only through pixels whose 2-px cross is dark too, so thin
-            // dark lashes and lid shadows do not join the pupil.
-            let dark = |x: isize, y: isize| {
-                x < 0
-                    || y < 0
-                    || x >= w as isize
-                    || y >= h as isize
-                    || img.at(x as usize, y as usize) < thr
-            };
-            let (ix, iy) = (nx as isize, ny as isize);
-            if img.at(nx, ny) < thr
-                && dark(ix - 2, iy)
-                && dark(ix + 2, iy)
-                && dark(ix, iy - 2)
-                && dark(ix, iy + 2)
-            {
-                seen[at(nx, ny)] = true;
-                stack.push((nx, ny));
+            capped |= g.beyond(a, ny) || g.beyond(b, ny);
+            let mut x = a;
+            while x <= b {
+                if g.joins(x, ny) {
+                    let r = g.run(x, ny);
+                    x = r.2 + 2;
+                    stack.push(r);
+                } else {
+                    x += 1;
+                }
             }
         }
     }
+    let (sx, sy, n) = (sx as f64, sy as f64, n as f64);
+    let (sxx, syy, sxy) = (sxx as f64, syy as f64, sxy as f64);
     // The region's second moments give its ellipse (for a filled ellipse
     // the variance along an axis is a^2 / 4); the erosion took about 2 px off.
     let (mx, my) = (sx / n, sy / n);
@@ -1112,6 +1149,72 @@ fn dark_region(img: &Gray, c: [f64; 2], seed_r: f64, max_r: f64, thr: f32) -> Op
         moments,
         capped,
     })
+}
+
+/// The growth of [`dark_region`]: which pixels of `img` join the region.
+struct Grow<'a> {
+    img: &'a Gray,
+    thr: f32,
+    /// The centre and the squared radius that the region stays within.
+    c: [f64; 2],
+    r2: f64,
+    /// The pixels already in, over a box from `origin`, `seen_width` wide.
+    seen: Vec<bool>,
+    origin: (usize, usize),
+    seen_width: usize,
+}
+
+impl Grow<'_> {
+    #[inline(always)]
+    fn index(&self, x: usize, y: usize) -> usize {
+        (y - self.origin.1) * self.seen_width + (x - self.origin.0)
+    }
+
+    /// Whether pixel `(x, y)` lies beyond the radius.
+    #[inline(always)]
+    fn beyond(&self, x: usize, y: usize) -> bool {
+        (x as f64 - self.c[0]).powi(2) + (y as f64 - self.c[1]).powi(2) > self.r2
+    }
+
+    /// Whether a pixel off the image or darker than the threshold.
+    #[inline(always)]
+    fn dark(&self, x: isize, y: isize) -> bool {
+        let (w, h) = (self.img.width as isize, self.img.height as isize);
+        x < 0 || y < 0 || x >= w || y >= h || self.img.at(x as usize, y as usize) < self.thr
+    }
+
+    /// Whether pixel `(x, y)` (in the image) joins, and it is then marked: not yet in,
+    /// dark, its 2-px cross dark too (so that thin dark lashes and lid shadows do not
+    /// join the pupil), and within the radius.
+    #[inline(always)]
+    fn joins(&mut self, x: usize, y: usize) -> bool {
+        let i = self.index(x, y);
+        let (ix, iy) = (x as isize, y as isize);
+        let ok = !self.seen[i]
+            && self.img.at(x, y) < self.thr
+            && self.dark(ix - 2, iy)
+            && self.dark(ix + 2, iy)
+            && self.dark(ix, iy - 2)
+            && self.dark(ix, iy + 2)
+            && !self.beyond(x, y);
+        if ok {
+            self.seen[i] = true;
+        }
+        ok
+    }
+
+    /// The run of row `y` through pixel `x` (already in): its row, first and last pixel.
+    #[inline(always)]
+    fn run(&mut self, x: usize, y: usize) -> (usize, usize, usize) {
+        let (mut a, mut b) = (x, x);
+        while a > 0 && self.joins(a - 1, y) {
+            a -= 1;
+        }
+        while b + 1 < self.img.width && self.joins(b + 1, y) {
+            b += 1;
+        }
+        (y, a, b)
+    }
 }
 
 /// The 4-connected neighbours of pixel `(x, y)` inside a `w` x `h` image.
@@ -1180,9 +1283,9 @@ fn mad_sigma(v: &mut [f64], median: f64) -> f64 {
     1.4826 * percentile(v, 0.5)
 }
 
-/// The pixels of `img` at distances `r0..=r1` from `c` (rounded to a pixel).
-fn ring_values(img: &Gray, c: [f64; 2], r0: f64, r1: f64) -> Vec<f64> {
-    let mut v = Vec::new();
+/// Calls `visit` with each run of a row of `img` whose pixels lie at distances
+/// `r0..=r1` from `c` (rounded to a pixel), rows top to bottom, runs left to right.
+fn ring_runs(img: &Gray, c: [f64; 2], r0: f64, r1: f64, mut visit: impl FnMut(&[f32])) {
     let r1i = r1.ceil() as isize;
     let (lo, hi) = (r0.max(0.0).powi(2), r1 * r1);
     let (cx, cy) = (c[0].round() as isize, c[1].round() as isize);
@@ -1192,14 +1295,45 @@ fn ring_values(img: &Gray, c: [f64; 2], r0: f64, r1: f64) -> Vec<f64> {
             continue;
         }
         let row = &img.data[y as usize * img.width..(y as usize + 1) * img.width];
-        for dx in -r1i..=r1i {
-            let d2 = (dx * dx + dy * dy) as f64;
-            let x = cx + dx;
-            if d2 >= lo && d2 <= hi && x >= 0 && (x as usize) < img.width {
-                v.push(row[x as usize] as f64);
+        // The row's offsets within the ring: |dx| from `inner` to `outer`, the same
+        // pixels as the test `lo <= dx^2 + dy^2 <= hi` on each.
+        let within = |dx: isize| (dx * dx + dy * dy) as f64 <= hi;
+        let mut outer = (hi - (dy * dy) as f64).max(0.0).sqrt() as isize;
+        while outer >= 0 && !within(outer) {
+            outer -= 1;
+        }
+        while within(outer + 1) {
+            outer += 1;
+        }
+        let beyond_lo = |dx: isize| (dx * dx + dy * dy) as f64 >= lo;
+        let mut inner = 0;
+        while inner <= outer && !beyond_lo(inner) {
+            inner += 1;
+        }
+        if outer < 0 || inner > outer {
+            continue;
+        }
+        let mut take = |a: isize, b: isize| {
+            let (a, b) = ((cx + a).max(0), (cx + b).min(img.width as isize - 1));
+            if a <= b {
+                visit(&row[a as usize..=b as usize]);
             }
+        };
+        if inner == 0 {
+            take(-outer, outer);
+        } else {
+            take(-outer, -inner);
+            take(inner, outer);
         }
     }
+}
+
+/// The pixels of `img` at distances `r0..=r1` from `c` (rounded to a pixel).
+fn ring_values(img: &Gray, c: [f64; 2], r0: f64, r1: f64) -> Vec<f64> {
+    let mut v = Vec::new();
+    ring_runs(img, c, r0, r1, |run| {
+        v.extend(run.iter().map(|&p| p as f64))
+    });
     v
 }
 
@@ -1212,8 +1346,33 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     *v.select_nth_unstable_by(k, f64::total_cmp).1
 }
 
+/// [`percentile`] of [`ring_values`]: the same value, selected among the pixels' `f32`
+/// values as integers in the order of `f32::total_cmp` (a third of the time).
 fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64 {
-    percentile(&mut ring_values(img, c, r0, r1), q)
+    let mut keys: Vec<i32> = Vec::new();
+    ring_runs(img, c, r0, r1, |run| {
+        keys.extend(run.iter().map(|&v| total_order_key(v)))
+    });
+    if keys.is_empty() {
+        return 0.0;
+    }
+    let k = ((keys.len() - 1) as f64 * q) as usize;
+    let key = *keys.select_nth_unstable(k).1;
+    // The key is its own inverse.
+    f32::from_bits(total_order_key_bits(key)) as f64
+}
+
+/// `v`'s bits as an integer that orders as `f32::total_cmp` orders the values.
+#[inline]
+fn total_order_key(v: f32) -> i32 {
+    let b = v.to_bits() as i32;
+    b ^ (((b >> 31) as u32) >> 1) as i32
+}
+
+/// The bits of the value whose [`total_order_key`] is `k`.
+#[inline]
+fn total_order_key_bits(k: i32) -> u32 {
+    (k ^ (((k >> 31) as u32) >> 1) as i32) as u32
 }
 
 #[cfg(test)]
