@@ -128,20 +128,25 @@ fn frst_dark_impl(
     let mut half = Gray::zeros(hw, hh);
     let mut fb = Gray::zeros(w, h);
     let mut hb = Gray::zeros(hw, hh);
+    // Each strong gradient's cell for the radius, worked out for all of them first (the
+    // loop vectorises), then the votes; `u32::MAX` for a cell off the image.
+    let mut cell = vec![0u32; strong.len()];
     for &n in radii {
         let nf = n as f32;
         let (wi, hi) = (w as i32, h as i32);
-        for &(x, y, ux, uy, g) in &strong {
+        for (c, &(x, y, ux, uy, _)) in cell.iter_mut().zip(&strong) {
             // The gradient points from dark to bright: a dark centre lies
             // against it.
             let px = x - round_f32(ux * nf);
             let py = y - round_f32(uy * nf);
-            if px < 0 || py < 0 || px >= wi || py >= hi {
-                continue;
+            let off = px < 0 || py < 0 || px >= wi || py >= hi;
+            *c = if off { u32::MAX } else { (py * wi + px) as u32 };
+        }
+        for (&j, s) in cell.iter().zip(&strong) {
+            if j != u32::MAX {
+                o[j as usize] += 1.0;
+                m[j as usize] += s.4;
             }
-            let j = (py * wi + px) as usize;
-            o[j] += 1.0;
-            m[j] += g;
         }
         let kn = if n == 1 { 9.9 } else { 8.0 };
         let sigma = 0.25 * n as f64;
@@ -719,6 +724,7 @@ fn refine_local(
     let gw = grad.width;
     // The pixel nearest a step `t` (at most 1) from a pixel: `(x + t).round()`, half up.
     let step = |t: f64| (t >= 0.5) as isize - (t < -0.5) as isize;
+    let mut nms: Vec<bool> = Vec::new();
     let mut pts: Vec<[f64; 2]> = Vec::new();
     let (ca, sa) = (prior.angle_rad.cos(), prior.angle_rad.sin());
     let (ia, ib) = (1.0 / prior.a, 1.0 / prior.b.max(1.0));
@@ -757,62 +763,64 @@ fn refine_local(
         } else {
             (xa..xb + 1, 0..0)
         };
-        for x in left.chain(right) {
-            let dx = x as f64 - centre[0];
-            let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
-            let rho2 = u * u + v * v;
-            if rho2 < rho_lo || rho2 > rho_hi {
+        // Non-maximum suppression for the whole run first (it vectorises); most pixels
+        // of the band are not maxima along their gradient.
+        let base = (y - grad.y0) * gw - grad.x0;
+        for run in [left, right] {
+            if run.is_empty() {
                 continue;
             }
-            let i = (y - grad.y0) * gw + (x - grad.x0);
-            let m0 = gmag[i];
-            if m0 < 0.01 {
-                continue;
+            nms.resize(run.len(), false);
+            suppress(grad.parts(), gw, base + run.start, &mut nms);
+            for (x, _) in run.zip(&nms).filter(|(_, &keep)| keep) {
+                let dx = x as f64 - centre[0];
+                let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
+                let rho2 = u * u + v * v;
+                if rho2 < rho_lo || rho2 > rho_hi {
+                    continue;
+                }
+                let i = base + x;
+                let m0 = gmag[i];
+                let (ux, uy) = ((ggx[i] / m0) as f64, (ggy[i] / m0) as f64);
+                // The parabola through the three magnitudes for the sub-pixel position.
+                let at = |dx: isize, dy: isize| gmag[(i as isize + dy * gw as isize + dx) as usize];
+                let mp = at(step(ux), step(uy)) as f64;
+                let mn = at(step(-ux), step(-uy)) as f64;
+                let denom = mn - 2.0 * m0 as f64 + mp;
+                let off = if denom.abs() > 1e-12 {
+                    (0.5 * (mn - mp) / denom).clamp(-0.5, 0.5)
+                } else {
+                    0.0
+                };
+                let (px, py) = (x as f64 + off * ux, y as f64 + off * uy);
+                // Radius within range, gradient pointing away from the centre,
+                // the dark pupil on the inner side and brighter iris outside.
+                let (dx, dy) = (px - centre[0], py - centre[1]);
+                let r = (dx * dx + dy * dy).sqrt();
+                // Near the outline of the dark region's moment ellipse.
+                let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
+                let rho = (u * u + v * v).sqrt();
+                if !(0.75..=1.3).contains(&rho) {
+                    continue;
+                }
+                if (ux * dx + uy * dy) < 0.5 * r {
+                    continue;
+                }
+                let inside = filled.sample(px - 2.5 * ux, py - 2.5 * uy) as f64;
+                let outside = filled.sample(px + 2.5 * ux, py + 2.5 * uy) as f64;
+                // Where the pupil borders a dark iris or lid shadow the far side is not
+                // above the threshold: a clear step up from the pupil's level counts too.
+                if inside > dark_thr || (outside < dark_thr && outside - inside < min_step) {
+                    continue;
+                }
+                if glint_list.iter().any(|g| {
+                    (g.x - px).powi(2) + (g.y - py).powi(2)
+                        < ((g.area_px as f64).sqrt() + 3.0).powi(2)
+                }) {
+                    continue;
+                }
+                pts.push([px, py]);
             }
-            let (ux, uy) = ((ggx[i] / m0) as f64, (ggy[i] / m0) as f64);
-            // Non-maximum suppression along the gradient against the pixels nearest a
-            // step along it either way (the window lies 2 px inside the gradients' box),
-            // with a parabola through the three magnitudes for the sub-pixel position.
-            let (sx, sy) = (step(ux), step(uy));
-            let at = |dx: isize, dy: isize| gmag[(i as isize + dy * gw as isize + dx) as usize];
-            let mp = at(sx, sy) as f64;
-            let mn = at(step(-ux), step(-uy)) as f64;
-            if !(m0 as f64 >= mp && m0 as f64 > mn) {
-                continue;
-            }
-            let denom = mn - 2.0 * m0 as f64 + mp;
-            let off = if denom.abs() > 1e-12 {
-                (0.5 * (mn - mp) / denom).clamp(-0.5, 0.5)
-            } else {
-                0.0
-            };
-            let (px, py) = (x as f64 + off * ux, y as f64 + off * uy);
-            // Radius within range, gradient pointing away from the centre,
-            // the dark pupil on the inner side and brighter iris outside.
-            let (dx, dy) = (px - centre[0], py - centre[1]);
-            let r = (dx * dx + dy * dy).sqrt();
-            // Near the outline of the dark region's moment ellipse.
-            let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
-            let rho = (u * u + v * v).sqrt();
-            if !(0.75..=1.3).contains(&rho) {
-                continue;
-            }
-            if (ux * dx + uy * dy) < 0.5 * r {
-                continue;
-            }
-            let inside = filled.sample(px - 2.5 * ux, py - 2.5 * uy) as f64;
-            let outside = filled.sample(px + 2.5 * ux, py + 2.5 * uy) as f64;
-            // Where the pupil borders a dark iris or lid shadow the far side is not
-            // above the threshold: a clear step up from the pupil's level counts too.
-            if inside > dark_thr || (outside < dark_thr && outside - inside < min_step) {
-                continue;
-            }
-            if glint_list.iter().any(|g| {
-                (g.x - px).powi(2) + (g.y - py).powi(2) < ((g.area_px as f64).sqrt() + 3.0).powi(2)
-            }) {
-                continue;
-            }
-            pts.push([px, py]);
         }
     }
     innermost_edges(&mut pts, centre, 128, 2.0);
@@ -906,6 +914,60 @@ fn refine_local(
         ));
     }
     Ok((e, confidence, centre))
+}
+
+/// Whether each pixel of a run of a gradients' box, from index `start` of its arrays
+/// (`width` wide) on, has a magnitude of at least 0.01 and is a maximum along its
+/// gradient: not below the magnitude of the pixel nearest a step along it, above that of
+/// the pixel nearest a step against it. The run lies at least a pixel inside the box.
+fn suppress(
+    (gx, gy, mag): (&[f32], &[f32], &[f32]),
+    width: usize,
+    start: usize,
+    keep: &mut [bool],
+) {
+    crate::wide::with_avx2(
+        #[inline(always)]
+        || {
+            // The nine pixels about each, as runs of the rows above, at and below (no
+            // gathers), and the pair picked by selects, so that the loop vectorises.
+            let n = keep.len();
+            let row = |dy: isize, dx: isize| {
+                let o = (start as isize + dy * width as isize + dx) as usize;
+                &mag[o..o + n]
+            };
+            let rows = [-1, 0, 1].map(|dy| [-1, 0, 1].map(|dx| row(dy, dx)));
+            let (gx, gy) = (&gx[start..start + n], &gy[start..start + n]);
+            // `(x + t).round() - x`, half up, for a step `t` of at most 1, as weights of
+            // the offsets -1, 0 and 1 (one of them 1).
+            let weights = |t: f32| {
+                let (up, down) = (t >= 0.5, t < -0.5);
+                [
+                    down as u8 as f32,
+                    (!up & !down) as u8 as f32,
+                    up as u8 as f32,
+                ]
+            };
+            // The magnitude at the offsets the weights pick: exactly that value, the others
+            // times zero (magnitudes are finite).
+            let pick = |k: usize, wx: [f32; 3], wy: [f32; 3]| {
+                let mut v = 0.0f32;
+                for (r, &a) in rows.iter().zip(&wy) {
+                    for (c, &b) in r.iter().zip(&wx) {
+                        v += a * b * c[k];
+                    }
+                }
+                v
+            };
+            for (k, keep) in keep.iter_mut().enumerate() {
+                let m0 = rows[1][1][k];
+                let (ux, uy) = (gx[k] / m0, gy[k] / m0);
+                let mp = pick(k, weights(ux), weights(uy));
+                let mn = pick(k, weights(-ux), weights(-uy));
+                *keep = (m0 >= 0.01) & (m0 >= mp) & (m0 > mn);
+            }
+        },
+    )
 }
 
 /// How many of the points `(xs[i], ys[i])` lie within `tol` of the conic
