@@ -765,13 +765,15 @@ fn refine_local(
         };
         // Non-maximum suppression for the whole run first (it vectorises); most pixels
         // of the band are not maxima along their gradient.
-        let base = (y - grad.y0) * gw - grad.x0;
+        // The row's first index in the gradients' arrays (the pixel at `x` is at
+        // `row + x - grad.x0`; the window lies 2 px inside the box, so `x > grad.x0`).
+        let row = (y - grad.y0) * gw;
         for run in [left, right] {
             if run.is_empty() {
                 continue;
             }
             nms.resize(run.len(), false);
-            suppress(grad.parts(), gw, base + run.start, &mut nms);
+            suppress(grad.parts(), gw, row + run.start - grad.x0, &mut nms);
             for (x, _) in run.zip(&nms).filter(|(_, &keep)| keep) {
                 let dx = x as f64 - centre[0];
                 let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
@@ -779,13 +781,14 @@ fn refine_local(
                 if rho2 < rho_lo || rho2 > rho_hi {
                     continue;
                 }
-                let i = base + x;
+                let i = row + x - grad.x0;
                 let m0 = gmag[i];
                 let (ux, uy) = ((ggx[i] / m0) as f64, (ggy[i] / m0) as f64);
                 // The parabola through the three magnitudes for the sub-pixel position.
-                let at = |dx: isize, dy: isize| gmag[(i as isize + dy * gw as isize + dx) as usize];
-                let mp = at(step(ux), step(uy)) as f64;
-                let mn = at(step(-ux), step(-uy)) as f64;
+                let near =
+                    |dx: isize, dy: isize| gmag[(i as isize + dy * gw as isize + dx) as usize];
+                let mp = near(step(ux), step(uy)) as f64;
+                let mn = near(step(-ux), step(-uy)) as f64;
                 let denom = mn - 2.0 * m0 as f64 + mp;
                 let off = if denom.abs() > 1e-12 {
                     (0.5 * (mn - mp) / denom).clamp(-0.5, 0.5)
@@ -932,6 +935,10 @@ fn suppress(
             // The nine pixels about each, as runs of the rows above, at and below (no
             // gathers), and the pair picked by selects, so that the loop vectorises.
             let n = keep.len();
+            debug_assert!(
+                start > width && start + n + width < mag.len(),
+                "suppress: a run of {n} from {start} not a pixel inside a box {width} wide"
+            );
             let row = |dy: isize, dx: isize| {
                 let o = (start as isize + dy * width as isize + dx) as usize;
                 &mag[o..o + n]
@@ -1152,7 +1159,8 @@ fn dark_region(img: &Gray, c: [f64; 2], seed_r: f64, max_r: f64, thr: f32) -> Op
     // A scanline fill: the 4-connected region is found a row's run at a time. The seed
     // is in the region whatever its cross; the runs beside a run are found from it.
     let mut stack = vec![g.run(sx0, sy0)];
-    // The moments' sums are of whole numbers (exact in f64, in any order).
+    // The moments' sums, of whole numbers, exactly in u64 (as they were in f64, whatever
+    // the order, below 2^53).
     let (mut sx, mut sy, mut n) = (0u64, 0u64, 0u64);
     let (mut sxx, mut syy, mut sxy) = (0u64, 0u64, 0u64);
     let mut capped = false;
@@ -1227,6 +1235,8 @@ struct Grow<'a> {
 }
 
 impl Grow<'_> {
+    /// The index in `seen` of pixel `(x, y)`, which lies in its box: the pixels tested
+    /// are the seed's and its region's 4-neighbours, within `reach` of the centre.
     #[inline(always)]
     fn index(&self, x: usize, y: usize) -> usize {
         (y - self.origin.1) * self.seen_width + (x - self.origin.0)
@@ -1420,21 +1430,20 @@ fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64
     }
     let k = ((keys.len() - 1) as f64 * q) as usize;
     let key = *keys.select_nth_unstable(k).1;
-    // The key is its own inverse.
-    f32::from_bits(total_order_key_bits(key)) as f64
+    f32::from_bits(flip_negatives(key) as u32) as f64
 }
 
 /// `v`'s bits as an integer that orders as `f32::total_cmp` orders the values.
 #[inline]
 fn total_order_key(v: f32) -> i32 {
-    let b = v.to_bits() as i32;
-    b ^ (((b >> 31) as u32) >> 1) as i32
+    flip_negatives(v.to_bits() as i32)
 }
 
-/// The bits of the value whose [`total_order_key`] is `k`.
+/// The bits of negative values with all but the sign flipped: [`total_order_key`], and
+/// its own inverse.
 #[inline]
-fn total_order_key_bits(k: i32) -> u32 {
-    (k ^ (((k >> 31) as u32) >> 1) as i32) as u32
+fn flip_negatives(b: i32) -> i32 {
+    b ^ (((b >> 31) as u32) >> 1) as i32
 }
 
 #[cfg(test)]
