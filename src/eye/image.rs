@@ -235,17 +235,23 @@ impl Gray {
         let mut padded = vec![0.0f32; bwp + 2 * r];
         for y in ty0..ty1 {
             let row = &self.data[y * w..(y + 1) * w];
-            // Source columns x0 - r .. x1 + r, edge values beyond the image.
-            let (sx0, sx1) = (x0.saturating_sub(r), (x1 + r).min(w));
-            let lead = r - (x0 - sx0);
-            padded[..lead].fill(row[0]);
-            padded[lead..lead + (sx1 - sx0)].copy_from_slice(&row[sx0..sx1]);
-            padded[lead + (sx1 - sx0)..].fill(row[w - 1]);
+            // Source columns x0 - r .. x0 + bwp + r, edge values beyond the image; the row
+            // itself where it reaches that far.
+            let src = if x0 >= r && x0 + bwp + r <= w {
+                &row[x0 - r..x0 + bwp + r]
+            } else {
+                let (sx0, sx1) = (x0.saturating_sub(r), (x1 + r).min(w));
+                let lead = r - (x0 - sx0);
+                padded[..lead].fill(row[0]);
+                padded[lead..lead + (sx1 - sx0)].copy_from_slice(&row[sx0..sx1]);
+                padded[lead + (sx1 - sx0)..].fill(row[w - 1]);
+                &padded[..]
+            };
             let o = &mut tmp[(y - ty0) * bwp..(y - ty0 + 1) * bwp];
             for (c, block) in o.chunks_exact_mut(L).enumerate() {
                 let mut acc = [0.0f32; L];
                 for (j, &kv) in k.iter().enumerate() {
-                    let src = &padded[c * L + j..c * L + j + L];
+                    let src = &src[c * L + j..c * L + j + L];
                     for (a, &b) in acc.iter_mut().zip(src) {
                         *a += kv * b;
                     }
@@ -259,8 +265,7 @@ impl Gray {
             for (j, row) in rows.iter_mut().enumerate() {
                 *row = ((y + j).saturating_sub(r).min(h - 1) - ty0) * bwp;
             }
-            let o = &mut out.data[y * w + x0..y * w + x1];
-            for (c, block) in o.chunks_mut(L).enumerate() {
+            let sums = |c: usize| {
                 let mut acc = [0.0f32; L];
                 for (&kv, &row) in k.iter().zip(&rows) {
                     let src = &tmp[row + c * L..row + c * L + L];
@@ -268,7 +273,19 @@ impl Gray {
                         *a += kv * b;
                     }
                 }
-                block.copy_from_slice(&acc[..block.len()]);
+                acc
+            };
+            // Whole blocks, then the last part of one (a copy of a known length is a
+            // store, of another length a call).
+            let o = &mut out.data[y * w + x0..y * w + x1];
+            let mut blocks = o.chunks_exact_mut(L);
+            for (c, block) in (&mut blocks).enumerate() {
+                block.copy_from_slice(&sums(c));
+            }
+            let rest = blocks.into_remainder();
+            if !rest.is_empty() {
+                let n = rest.len();
+                rest.copy_from_slice(&sums(bw / L)[..n]);
             }
         }
     }
@@ -463,6 +480,24 @@ mod tests {
         let img = noise(61, 47, 3);
         for sigma in [0.6, 1.0, 3.5] {
             let all = img.blur(sigma);
+            // The whole blur against the convolution written out: normalised taps to
+            // 3 sigma, edge pixels repeated.
+            let r = (3.0 * sigma).ceil() as isize;
+            let tap = |d: isize| (-((d * d) as f64) / (2.0 * sigma * sigma)).exp();
+            let norm: f64 = (-r..=r).map(tap).sum();
+            let px = |x: isize, y: isize| img.at(x.clamp(0, 60) as usize, y.clamp(0, 46) as usize);
+            for (x, y) in [(0, 0), (3, 20), (30, 23), (59, 46), (60, 1)] {
+                let v: f64 = (-r..=r)
+                    .flat_map(|dy| (-r..=r).map(move |dx| (dx, dy)))
+                    .map(|(dx, dy)| tap(dx) * tap(dy) * px(x + dx, y + dy) as f64)
+                    .sum::<f64>()
+                    / (norm * norm);
+                let got = all.at(x as usize, y as usize) as f64;
+                assert!(
+                    (got - v).abs() < 1e-5,
+                    "{x},{y} sigma {sigma}: {got} vs {v}"
+                );
+            }
             let part = img.blur_box(sigma, 5, 40, 30, 47);
             // Into an image: the box is written and the rest left as it was.
             let mut into = Gray::new(61, 47, vec![7.0; 61 * 47]).expect("size");
