@@ -209,6 +209,8 @@ impl Gray {
             self.width,
             self.height
         );
+        // A sigma of zero (or below, or NaN) leaves the image as it is: one tap of 1, the
+        // limit of the kernel, not 0 / 0.
         let r = (3.0 * sigma).ceil().max(0.0) as usize;
         let k: Vec<f32> = (0..=2 * r)
             .map(|i| {
@@ -217,7 +219,11 @@ impl Gray {
             })
             .collect();
         let ks: f32 = k.iter().sum();
-        let k: Vec<f32> = k.iter().map(|v| v / ks).collect();
+        let k: Vec<f32> = if r == 0 {
+            vec![1.0]
+        } else {
+            k.iter().map(|v| v / ks).collect()
+        };
         let (w, h) = (self.width, self.height);
         let (x1, y1) = (x1.min(w), y1.min(h));
         if x0 >= x1 || y0 >= y1 {
@@ -265,16 +271,7 @@ impl Gray {
             for (j, row) in rows.iter_mut().enumerate() {
                 *row = ((y + j).saturating_sub(r).min(h - 1) - ty0) * bwp;
             }
-            let sums = |c: usize| {
-                let mut acc = [0.0f32; L];
-                for (&kv, &row) in k.iter().zip(&rows) {
-                    let src = &tmp[row + c * L..row + c * L + L];
-                    for (a, &b) in acc.iter_mut().zip(src) {
-                        *a += kv * b;
-                    }
-                }
-                acc
-            };
+            let sums = |c: usize| column_sums::<L>(&k, &rows, &tmp, c * L);
             // Whole blocks, then the last part of one (a copy of a known length is a
             // store, of another length a call).
             let o = &mut out.data[y * w + x0..y * w + x1];
@@ -335,6 +332,21 @@ impl Gray {
             mag,
         }
     }
+}
+
+/// The sums over the taps `k` of `N` columns from `at` on of the rows starting at `rows`
+/// in `tmp`, the taps in order. Inlined into its caller, so that it is compiled for AVX2
+/// with it (see [`crate::wide`]): a closure called twice was not.
+#[inline(always)]
+fn column_sums<const N: usize>(k: &[f32], rows: &[usize], tmp: &[f32], at: usize) -> [f32; N] {
+    let mut acc = [0.0f32; N];
+    for (&kv, &row) in k.iter().zip(rows) {
+        let src = &tmp[row + at..row + at + N];
+        for (a, &b) in acc.iter_mut().zip(src) {
+            *a += kv * b;
+        }
+    }
+    acc
 }
 
 /// The mean, standard deviation and range of an image's values (all NaN when any value
@@ -511,11 +523,43 @@ mod tests {
                     assert!((into.at(x, y) - kept).abs() < 1e-5, "{x},{y} sigma {sigma}");
                 }
             }
+            // A box a whole number of blocks wide (32 px), read in place where the
+            // kernel allows.
+            let wide = img.blur_box(sigma, 12, 3, 44, 9);
+            for y in 3..9 {
+                for x in 12..44 {
+                    assert!(
+                        (wide.at(x, y) - all.at(x, y)).abs() < 1e-5,
+                        "{x},{y} {sigma}"
+                    );
+                }
+            }
             // A blurred constant stays constant, edges included.
             let flat = Gray::new(40, 40, vec![0.3; 1600])
                 .expect("size")
                 .blur(sigma);
             assert!(flat.data.iter().all(|v| (v - 0.3).abs() < 1e-5));
+        }
+    }
+
+    #[test]
+    fn a_kernel_wider_than_the_image_and_a_zero_sigma_are_handled() {
+        // Sigma 5 on a 3x3 image (as the coarse stage's widest kernel on the downscale of
+        // a small image): edge pixels repeated, so a constant stays constant and a ramp
+        // keeps its mean column in the middle.
+        let three = |v: [f32; 9]| Gray {
+            width: 3,
+            height: 3,
+            data: v.to_vec(),
+        };
+        let flat = three([0.4; 9]).blur(5.0);
+        assert!(flat.data.iter().all(|v| (v - 0.4).abs() < 1e-6));
+        let b = three([0.0, 0.5, 1.0, 0.0, 0.5, 1.0, 0.0, 0.5, 1.0]).blur(5.0);
+        assert!((b.at(1, 1) - 0.5).abs() < 1e-6 && b.at(0, 1) < 0.5 && b.at(2, 1) > 0.5);
+        // Sigma 0 (and NaN) leave the image as it is, not NaN.
+        let img = noise(40, 33, 4);
+        for sigma in [0.0, -1.0, f64::NAN] {
+            assert_eq!(img.blur(sigma).data, img.data, "sigma {sigma}");
         }
     }
 
