@@ -271,18 +271,17 @@ impl Gray {
             for (j, row) in rows.iter_mut().enumerate() {
                 *row = ((y + j).saturating_sub(r).min(h - 1) - ty0) * bwp;
             }
-            let sums = |c: usize| column_sums::<L>(&k, &rows, &tmp, c * L);
             // Whole blocks, then the last part of one (a copy of a known length is a
             // store, of another length a call).
             let o = &mut out.data[y * w + x0..y * w + x1];
             let mut blocks = o.chunks_exact_mut(L);
             for (c, block) in (&mut blocks).enumerate() {
-                block.copy_from_slice(&sums(c));
+                block.copy_from_slice(&column_sums::<L>(&k, &rows, &tmp, c * L));
             }
             let rest = blocks.into_remainder();
             if !rest.is_empty() {
                 let n = rest.len();
-                rest.copy_from_slice(&sums(bw / L)[..n]);
+                rest.copy_from_slice(&column_sums::<L>(&k, &rows, &tmp, bw / L * L)[..n]);
             }
         }
     }
@@ -336,7 +335,7 @@ impl Gray {
 
 /// The sums over the taps `k` of `N` columns from `at` on of the rows starting at `rows`
 /// in `tmp`, the taps in order. Inlined into its caller, so that it is compiled for AVX2
-/// with it (see [`crate::wide`]): a closure called twice was not.
+/// with it (see [`crate::wide`]): a closure called twice had been compiled apart.
 #[inline(always)]
 fn column_sums<const N: usize>(k: &[f32], rows: &[usize], tmp: &[f32], at: usize) -> [f32; N] {
     let mut acc = [0.0f32; N];
