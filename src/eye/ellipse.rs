@@ -20,6 +20,7 @@ pub struct Ellipse {
 pub struct Conic(pub [f64; 6]);
 
 impl Conic {
+    #[inline(always)]
     pub fn value(&self, x: f64, y: f64) -> f64 {
         let [a, b, c, d, e, f] = self.0;
         a * x * x + b * x * y + c * y * y + d * x + e * y + f
@@ -35,7 +36,7 @@ impl Conic {
 
     /// Whether the point's [`Conic::sampson`] distance is below `tol`, without its
     /// square root and division (RANSAC asks this of every point for every model).
-    #[inline]
+    #[inline(always)]
     pub fn within(&self, x: f64, y: f64, tol: f64) -> bool {
         let [a, b, c, d, e, _] = self.0;
         let gx = 2.0 * a * x + b * y + d;
@@ -195,8 +196,8 @@ fn denormalised([a, b, c, d, e, f]: [f64; 6], (mx, my, s): (f64, f64, f64)) -> C
 
 /// The conic through five points, when it is an ellipse: what [`fit`] gives for them
 /// (its least squares is exact then), found as the null vector of their 5 x 6 design
-/// matrix by Gaussian elimination, ten times faster (RANSAC fits hundreds of samples a
-/// frame). `None` when the points lie on no ellipse (a hyperbola, a parabola, a line
+/// matrix by Gaussian elimination, with no scatter matrices or eigenproblem (RANSAC fits
+/// hundreds of samples a frame). `None` when the points lie on no ellipse (a hyperbola, a parabola, a line
 /// pair) or do not determine one conic.
 pub fn through_five(points: &[[f64; 2]; 5]) -> Option<Conic> {
     let (mx, my, s) = normalisation(points);

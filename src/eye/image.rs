@@ -463,17 +463,6 @@ impl Gradients {
         }
         self.mag[(y - self.y0) * self.width + (x - self.x0)]
     }
-
-    /// The gradient's magnitude at the pixel nearest `(x, y)`; zero outside the box.
-    #[inline]
-    pub fn mag_near(&self, x: f64, y: f64) -> f64 {
-        if x < -0.5 || y < -0.5 {
-            return 0.0;
-        }
-        // Non-negative: truncation after adding a half rounds (`f64::round` is a
-        // library call on the baseline x86-64 target).
-        self.mag((x + 0.5) as usize, (y + 0.5) as usize) as f64
-    }
 }
 
 #[cfg(test)]
@@ -649,8 +638,5 @@ mod tests {
                 assert!((g.mag(x, y) - wx.hypot(wy)).abs() < 1e-6, "{x},{y}");
             }
         }
-        // The magnitude at the nearest pixel.
-        assert_eq!(g.mag_near(4.4, 12.6), g.mag(4, 13) as f64);
-        assert_eq!(g.mag_near(-3.0, 12.0), 0.0);
     }
 }

@@ -128,8 +128,9 @@ fn frst_dark_impl(
     let mut half = Gray::zeros(hw, hh);
     let mut fb = Gray::zeros(w, h);
     let mut hb = Gray::zeros(hw, hh);
-    // Each strong gradient's cell for the radius, worked out for all of them first (the
-    // loop vectorises), then the votes; `u32::MAX` for a cell off the image.
+    // Each strong gradient's cell for the radius, worked out for all of them first, then
+    // the votes (the scatter's dependent additions apart from the address arithmetic);
+    // `u32::MAX` for a cell off the image.
     let mut cell = vec![0u32; strong.len()];
     for &n in radii {
         let nf = n as f32;
@@ -722,8 +723,6 @@ fn refine_local(
     let grad = sm.gradients_box(x0 - 2, y0 - 2, x1 + 3, y1 + 3);
     let (ggx, ggy, gmag) = grad.parts();
     let gw = grad.width;
-    // The pixel nearest a step `t` (at most 1) from a pixel: `(x + t).round()`, half up.
-    let step = |t: f64| (t >= 0.5) as isize - (t < -0.5) as isize;
     let mut nms: Vec<bool> = Vec::new();
     let mut pts: Vec<[f64; 2]> = Vec::new();
     let (ca, sa) = (prior.angle_rad.cos(), prior.angle_rad.sin());
@@ -784,11 +783,13 @@ fn refine_local(
                 let i = row + x - grad.x0;
                 let m0 = gmag[i];
                 let (ux, uy) = ((ggx[i] / m0) as f64, (ggy[i] / m0) as f64);
-                // The parabola through the three magnitudes for the sub-pixel position.
-                let near =
-                    |dx: isize, dy: isize| gmag[(i as isize + dy * gw as isize + dx) as usize];
-                let mp = near(step(ux), step(uy)) as f64;
-                let mn = near(step(-ux), step(-uy)) as f64;
+                // The parabola through the three magnitudes (here and at the pixels nearest
+                // a step along and against the gradient) for the sub-pixel position.
+                let near = |tx: f64, ty: f64| {
+                    let (dx, dy) = (step(tx as f32) as isize, step(ty as f32) as isize);
+                    gmag[(i as isize + dy * gw as isize + dx) as usize] as f64
+                };
+                let (mp, mn) = (near(ux, uy), near(-ux, -uy));
                 let denom = mn - 2.0 * m0 as f64 + mp;
                 let off = if denom.abs() > 1e-12 {
                     (0.5 * (mn - mp) / denom).clamp(-0.5, 0.5)
@@ -945,10 +946,9 @@ fn suppress(
             };
             let rows = [-1, 0, 1].map(|dy| [-1, 0, 1].map(|dx| row(dy, dx)));
             let (gx, gy) = (&gx[start..start + n], &gy[start..start + n]);
-            // `(x + t).round() - x`, half up, for a step `t` of at most 1, as weights of
-            // the offsets -1, 0 and 1 (one of them 1).
+            // [`step`] as weights of the offsets -1, 0 and 1 (one of them 1).
             let weights = |t: f32| {
-                let (up, down) = (t >= 0.5, t < -0.5);
+                let (up, down) = step_sides(t);
                 [
                     down as u8 as f32,
                     (!up & !down) as u8 as f32,
@@ -977,6 +977,21 @@ fn suppress(
     )
 }
 
+/// The offset, -1, 0 or 1, from a pixel to the pixel nearest a step `t` (at most 1) from
+/// it along an axis: `(x + t).round() - x`, half up.
+#[inline(always)]
+fn step(t: f32) -> i32 {
+    let (up, down) = step_sides(t);
+    up as i32 - down as i32
+}
+
+/// Whether [`step`] is 1 and whether it is -1 (as weights of the offsets these vectorise,
+/// where a comparison of the offset did not).
+#[inline(always)]
+fn step_sides(t: f32) -> (bool, bool) {
+    (t >= 0.5, t < -0.5)
+}
+
 /// How many of the points `(xs[i], ys[i])` lie within `tol` of the conic
 /// ([`Conic::within`]), counted in blocks of sixteen (which vectorise); the count stops
 /// once the misses leave too few points to beat `beat`, and is then at most `beat`.
@@ -984,17 +999,11 @@ fn count_within(c: &Conic, xs: &[f64], ys: &[f64], tol: f64, beat: usize) -> usi
     crate::wide::with_avx2(
         #[inline(always)]
         || {
-            let [a, b, cc, d, e, f] = c.0;
-            let t2 = tol * tol;
             let (mut count, mut misses) = (0, 0);
             for (bx, by) in xs.chunks(16).zip(ys.chunks(16)) {
                 let mut n = 0;
                 for (&x, &y) in bx.iter().zip(by) {
-                    let gx = 2.0 * a * x + b * y + d;
-                    let gy = b * x + 2.0 * cc * y + e;
-                    let v = a * x * x + b * x * y + cc * y * y + d * x + e * y + f;
-                    let g2 = gx * gx + gy * gy;
-                    n += (v * v < t2 * if g2 > 1e-24 { g2 } else { 1e-24 }) as usize;
+                    n += c.within(x, y, tol) as usize;
                 }
                 count += n;
                 misses += bx.len() - n;
@@ -1419,7 +1428,8 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
 }
 
 /// [`percentile`] of [`ring_values`]: the same value, selected among the pixels' `f32`
-/// values as integers in the order of `f32::total_cmp` (a third of the time).
+/// values as integers in the order of `f32::total_cmp` (integer comparisons, and no
+/// `f64` copy).
 fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64 {
     let mut keys: Vec<i32> = Vec::new();
     ring_runs(img, c, r0, r1, |run| {
