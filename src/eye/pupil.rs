@@ -718,7 +718,7 @@ fn refine_local(
     let inside =
         |b: [usize; 4]| b[0] + 3 <= x0 && b[1] + 3 <= y0 && x1 + 4 <= b[2] && y1 + 4 <= b[3];
     if !inside(blurred) {
-        filled.blur_box_into(1.0, whole, &mut sm);
+        filled.blur_box_into(1.0, [x0 - 3, y0 - 3, x1 + 4, y1 + 4], &mut sm);
     }
     let grad = sm.gradients_box(x0 - 2, y0 - 2, x1 + 3, y1 + 3);
     let (ggx, ggy, gmag) = grad.parts();
@@ -1159,12 +1159,14 @@ fn dark_region(img: &Gray, c: [f64; 2], seed_r: f64, max_r: f64, thr: f32) -> Op
         thr,
         c,
         r2: max_r * max_r,
-        seen: vec![false; vw * vh],
+        open: vec![0; vw * vh],
+        ready: vec![false; vh],
         origin: (ox, oy),
-        seen_width: vw,
+        open_width: vw,
     };
+    g.prepare(sy0);
     let at = g.index(sx0, sy0);
-    g.seen[at] = true;
+    g.open[at] = 0;
     // A scanline fill: the 4-connected region is found a row's run at a time. The seed
     // is in the region whatever its cross; the runs beside a run are found from it.
     let mut stack = vec![g.run(sx0, sy0)];
@@ -1193,6 +1195,7 @@ fn dark_region(img: &Gray, c: [f64; 2], seed_r: f64, max_r: f64, thr: f32) -> Op
                 continue;
             }
             capped |= g.beyond(a, ny) || g.beyond(b, ny);
+            g.prepare(ny);
             let mut x = a;
             while x <= b {
                 if g.joins(x, ny) {
@@ -1237,18 +1240,21 @@ struct Grow<'a> {
     /// The centre and the squared radius that the region stays within.
     c: [f64; 2],
     r2: f64,
-    /// The pixels already in, over a box from `origin`, `seen_width` wide.
-    seen: Vec<bool>,
+    /// Over a box from `origin`, `open_width` wide: 1 for a pixel that may join (dark, its
+    /// 2-px cross dark too) and is not in yet, else 0; a row is worked out when the growth
+    /// first reaches it (`ready`).
+    open: Vec<u8>,
+    ready: Vec<bool>,
     origin: (usize, usize),
-    seen_width: usize,
+    open_width: usize,
 }
 
 impl Grow<'_> {
-    /// The index in `seen` of pixel `(x, y)`, which lies in its box: the pixels tested
+    /// The index in `open` of pixel `(x, y)`, which lies in its box: the pixels tested
     /// are the seed's and its region's 4-neighbours, within `reach` of the centre.
     #[inline(always)]
     fn index(&self, x: usize, y: usize) -> usize {
-        (y - self.origin.1) * self.seen_width + (x - self.origin.0)
+        (y - self.origin.1) * self.open_width + (x - self.origin.0)
     }
 
     /// Whether pixel `(x, y)` lies beyond the radius.
@@ -1257,34 +1263,71 @@ impl Grow<'_> {
         (x as f64 - self.c[0]).powi(2) + (y as f64 - self.c[1]).powi(2) > self.r2
     }
 
-    /// Whether a pixel off the image or darker than the threshold.
-    #[inline(always)]
-    fn dark(&self, x: isize, y: isize) -> bool {
-        let (w, h) = (self.img.width as isize, self.img.height as isize);
-        x < 0 || y < 0 || x >= w || y >= h || self.img.at(x as usize, y as usize) < self.thr
+    /// Works out row `y`'s open pixels (once): those darker than the threshold whose
+    /// pixels 2 px left, right, above and below are too, or off the image.
+    fn prepare(&mut self, y: usize) {
+        let k = y - self.origin.1;
+        if self.ready[k] {
+            return;
+        }
+        self.ready[k] = true;
+        crate::wide::with_avx2(
+            #[inline(always)]
+            || self.prepare_row(y),
+        )
     }
 
-    /// Whether pixel `(x, y)` (in the image) joins, and it is then marked: not yet in,
-    /// dark, its 2-px cross dark too (so that thin dark lashes and lid shadows do not
-    /// join the pupil), and within the radius.
+    #[inline(always)]
+    fn prepare_row(&mut self, y: usize) {
+        let (w, h, thr) = (self.img.width, self.img.height, self.thr);
+        let (x0, vw) = (self.origin.0, self.open_width);
+        let row = |y: usize| &self.img.data[y * w..(y + 1) * w];
+        // A row off the image counts as dark: the pixel's own row stands in for it (its
+        // own test is in the conjunction anyway). A column off it counts as dark too.
+        let (mid, up, down) = (
+            row(y),
+            row(if y >= 2 { y - 2 } else { y }),
+            row(if y + 2 < h { y + 2 } else { y }),
+        );
+        let out = &mut self.open[(y - self.origin.1) * vw..][..vw];
+        let dark = |x: usize| mid[x] < thr && up[x] < thr && down[x] < thr;
+        let side = |x: usize, d: isize| {
+            let s = x as isize + d;
+            s < 0 || s >= w as isize || mid[s as usize] < thr
+        };
+        // Columns 2 px inside the image, whose neighbours are all in it, at once.
+        let (a, b) = (x0.max(2).min(x0 + vw), (x0 + vw).min(w.saturating_sub(2)));
+        for x in (x0..a).chain(b.max(a)..x0 + vw) {
+            out[x - x0] = (dark(x) && side(x, -2) && side(x, 2)) as u8;
+        }
+        if a < b {
+            let cells = out[a - x0..b - x0]
+                .iter_mut()
+                .zip(&mid[a..b])
+                .zip(&mid[a - 2..b - 2])
+                .zip(&mid[a + 2..b + 2])
+                .zip(up[a..b].iter().zip(&down[a..b]));
+            for ((((o, &m), &l), &r), (&u, &d)) in cells {
+                *o = ((m < thr) & (l < thr) & (r < thr) & (u < thr) & (d < thr)) as u8;
+            }
+        }
+    }
+
+    /// Whether pixel `(x, y)` (in the image, its row prepared) joins, and it is then
+    /// marked: not yet in, dark, its 2-px cross dark too (so that thin dark lashes and lid
+    /// shadows do not join the pupil), and within the radius.
     #[inline(always)]
     fn joins(&mut self, x: usize, y: usize) -> bool {
         let i = self.index(x, y);
-        let (ix, iy) = (x as isize, y as isize);
-        let ok = !self.seen[i]
-            && self.img.at(x, y) < self.thr
-            && self.dark(ix - 2, iy)
-            && self.dark(ix + 2, iy)
-            && self.dark(ix, iy - 2)
-            && self.dark(ix, iy + 2)
-            && !self.beyond(x, y);
+        let ok = self.open[i] != 0 && !self.beyond(x, y);
         if ok {
-            self.seen[i] = true;
+            self.open[i] = 0;
         }
         ok
     }
 
-    /// The run of row `y` through pixel `x` (already in): its row, first and last pixel.
+    /// The run of row `y` (prepared) through pixel `x` (already in): its row, first and
+    /// last pixel.
     #[inline(always)]
     fn run(&mut self, x: usize, y: usize) -> (usize, usize, usize) {
         let (mut a, mut b) = (x, x);
