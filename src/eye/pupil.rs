@@ -104,17 +104,46 @@ fn frst_dark_impl(
     let beta = if q < border {
         0.0
     } else {
-        let mut sorted = mags.to_vec();
-        *sorted.select_nth_unstable_by(q - border, f32::total_cmp).1
+        // Selected over integer keys of the same order (faster than `total_cmp`'s).
+        let mut keys: Vec<i32> = mags.iter().map(|&m| total_order_key(m)).collect();
+        f32::from_bits(flip_negatives(*keys.select_nth_unstable(q - border).1) as u32)
     }
     .max(1e-4);
-    // The strong gradients, once: where they are, their direction and magnitude.
-    let mut strong: Vec<(i32, i32, f32, f32, f32)> = Vec::with_capacity(w * h / 4 + 1);
-    for (i, &g) in mags.iter().enumerate() {
-        if g > beta {
-            let (x, y) = (grad.x0 + i % grad.width, grad.y0 + i / grad.width);
-            strong.push((x as i32, y as i32, gx[i] / g, gy[i] / g, g));
+    // The strong gradients, once: where they are, their direction and magnitude, in
+    // arrays of their own (so that the cells below are worked out eight at a time). A
+    // row's strong pixels are listed first: each pixel is written, then the end moves
+    // past it or not (no branch to mispredict).
+    let n_all = mags.len();
+    let (mut sx, mut sy) = (Vec::with_capacity(n_all), Vec::with_capacity(n_all));
+    let (mut su, mut sv) = (Vec::with_capacity(n_all), Vec::with_capacity(n_all));
+    let mut sg = Vec::with_capacity(n_all);
+    let gw = grad.width.max(1);
+    let mut listed = vec![0u32; gw];
+    for (y, ((rx, ry), rm)) in gx
+        .chunks_exact(gw)
+        .zip(gy.chunks_exact(gw))
+        .zip(mags.chunks_exact(gw))
+        .enumerate()
+    {
+        let mut len = 0;
+        for (x, &g) in rm.iter().enumerate() {
+            listed[len] = x as u32;
+            len += (g > beta) as usize;
         }
+        let y = (grad.y0 + y) as i32;
+        for &x in &listed[..len] {
+            let x = x as usize;
+            sx.push((grad.x0 + x) as i32);
+            sy.push(y);
+            su.push(rx[x]);
+            sv.push(ry[x]);
+            sg.push(rm[x]);
+        }
+    }
+    let len = sx.len();
+    // The directions, divided eight at a time.
+    for ((u, v), &g) in su.iter_mut().zip(&mut sv).zip(&sg) {
+        (*u, *v) = (*u / g, *v / g);
     }
     let mut total = vec![0.0f32; w * h];
     // The wider radii's responses are blurred at half resolution, where their kernels
@@ -131,22 +160,23 @@ fn frst_dark_impl(
     // Each strong gradient's cell for the radius, worked out for all of them first, then
     // the votes (the scatter's dependent additions apart from the address arithmetic);
     // `u32::MAX` for a cell off the image.
-    let mut cell = vec![0u32; strong.len()];
+    let mut cell = vec![0u32; len];
     for &n in radii {
         let nf = n as f32;
         let (wi, hi) = (w as i32, h as i32);
-        for (c, &(x, y, ux, uy, _)) in cell.iter_mut().zip(&strong) {
+        let dirs = sx.iter().zip(&sy).zip(su.iter().zip(&sv));
+        for (c, ((&x, &y), (&ux, &uy))) in cell.iter_mut().zip(dirs) {
             // The gradient points from dark to bright: a dark centre lies
             // against it.
-            let px = x - round_f32(ux * nf);
-            let py = y - round_f32(uy * nf);
+            let px = x.wrapping_sub(round_f32(ux * nf));
+            let py = y.wrapping_sub(round_f32(uy * nf));
             let off = px < 0 || py < 0 || px >= wi || py >= hi;
             *c = if off { u32::MAX } else { (py * wi + px) as u32 };
         }
-        for (&j, s) in cell.iter().zip(&strong) {
+        for (&j, &g) in cell.iter().zip(&sg) {
             if j != u32::MAX {
                 o[j as usize] += 1.0;
-                m[j as usize] += s.4;
+                m[j as usize] += g;
             }
         }
         let kn = if n == 1 { 9.9 } else { 8.0 };
@@ -255,10 +285,15 @@ fn frst_dark_impl(
     peaks
 }
 
-/// `v.round()` for a vote's offset: half away from zero, without a library call.
-#[inline]
+/// `v.round()` for a vote's offset: half away from zero, exact for `|v|` below 2^22 (a
+/// vote's offset is at most the radius); beyond, or for NaN, some integer, without a
+/// panic. It vectorises: `as i32`, whose saturation the compiler leaves to one lane at a
+/// time, is not used. With AVX2, `trunc` is an instruction, not a library call.
+#[inline(always)]
 fn round_f32(v: f32) -> i32 {
-    (v + 0.5f32.copysign(v)) as i32
+    let t = (v + 0.5f32.copysign(v)).trunc();
+    // Added to 1.5 * 2^23, an integer below 2^22 in size is the value's low bits.
+    ((t + 12_582_912.0).to_bits() as i32).wrapping_sub(0x4B40_0000)
 }
 
 /// From this blur width (coarse pixels) on, the transform's responses are blurred at
@@ -1532,6 +1567,31 @@ mod tests {
             .map(|k| from + (to - from) * k as f64 / (n - 1) as f64)
             .map(|t| [cx + r * t.cos(), cy + r * t.sin()])
             .collect()
+    }
+
+    #[test]
+    fn vote_offsets_round_half_away_from_zero() {
+        // Quarters (halves among them, exactly), and values near halves.
+        for i in -400..=400 {
+            let v = i as f32 * 0.25;
+            assert_eq!(round_f32(v), v.round() as i32, "{v}");
+            for d in [-1e-4f32, 1e-4] {
+                assert_eq!(round_f32(v + d), (v + d).round() as i32, "{}", v + d);
+            }
+        }
+        // The transform's own offsets: unit directions times the radii.
+        let mut rng = Rng::new(3);
+        for _ in 0..10_000 {
+            let (u, n) = (
+                rng.range(-1.0, 1.0) as f32,
+                rng.range(1.0, 40.0).round() as f32,
+            );
+            assert_eq!(round_f32(u * n), (u * n).round() as i32, "{u} * {n}");
+        }
+        // No panic off the exact range.
+        for v in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e30, -1e30] {
+            let _ = round_f32(v);
+        }
     }
 
     #[test]
