@@ -228,13 +228,19 @@ fn frst_dark_impl(
             (i, u - i as f32)
         };
         let cols: Vec<(usize, f32)> = (0..w).map(|x| at(x, hw)).collect();
+        // Each half-resolution row interpolated along x once (two output rows share it,
+        // as the row above one and below another), then the rows between them.
+        let mut along = vec![0.0f32; hh * w];
+        for (r, a) in along.chunks_exact_mut(w).zip(low.chunks_exact(hw)) {
+            for (v, &(i, fx)) in r.iter_mut().zip(&cols) {
+                *v = a[i] + fx * (a[i + 1] - a[i]);
+            }
+        }
         for y in 0..h {
             let (j, fy) = at(y, hh);
-            let (a, b) = (&low[j * hw..(j + 1) * hw], &low[(j + 1) * hw..(j + 2) * hw]);
-            for (t, &(i, fx)) in total[y * w..(y + 1) * w].iter_mut().zip(&cols) {
-                let top = a[i] + fx * (a[i + 1] - a[i]);
-                let bot = b[i] + fx * (b[i + 1] - b[i]);
-                *t += top + fy * (bot - top);
+            let (top, bot) = (&along[j * w..(j + 1) * w], &along[(j + 1) * w..(j + 2) * w]);
+            for ((t, &a), &b) in total[y * w..(y + 1) * w].iter_mut().zip(top).zip(bot) {
+                *t += a + fy * (b - a);
             }
         }
     }
@@ -366,8 +372,9 @@ fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
     let (w, h) = (img.width, img.height);
     // Most of a frame is below the threshold: only the rows that reach it are read,
     // sixteen pixels at a time (by their maximum, which vectorises), and the visited
-    // mask is made at the first bright pixel.
-    let mut seen: Vec<bool> = Vec::new();
+    // mask (a bit per pixel) is made at the first bright pixel.
+    let mut seen: Vec<u64> = Vec::new();
+    let bit = |i: usize| (i / 64, 1u64 << (i % 64));
     let mut out = Vec::new();
     let bright_rows = (0..h).filter(|&y| row_max.get(y).is_none_or(|&t| t >= thr));
     let chunks = bright_rows.flat_map(|y| {
@@ -388,13 +395,14 @@ fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
                 continue;
             }
             if seen.is_empty() {
-                seen = vec![false; w * h];
+                seen = vec![0; (w * h).div_ceil(64)];
             }
-            if seen[start] {
+            let (word, b) = bit(start);
+            if seen[word] & b != 0 {
                 continue;
             }
             let mut stack = vec![start];
-            seen[start] = true;
+            seen[word] |= b;
             let (mut sx, mut sy, mut sw, mut area) = (0.0, 0.0, 0.0, 0usize);
             while let Some(i) = stack.pop() {
                 let (x, y) = (i % w, i / w);
@@ -405,8 +413,9 @@ fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
                 area += 1;
                 for (nx, ny) in neighbours(x, y, w, h) {
                     let j = ny * w + nx;
-                    if !seen[j] && img.data[j] >= thr {
-                        seen[j] = true;
+                    let (word, b) = bit(j);
+                    if seen[word] & b == 0 && img.data[j] >= thr {
+                        seen[word] |= b;
                         stack.push(j);
                     }
                 }
@@ -421,8 +430,7 @@ fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
             // it: noise on bright skin or sclera crosses the global threshold in many small
             // spots, each barely above its surround.
             let (cx, cy) = (sx / sw, sy / sw);
-            let (peak, bg) = surround(img, cx, cy, area);
-            if peak - bg >= 0.2 {
+            if let Some((peak, bg)) = standing_out(img, cx, cy, area, 0.2) {
                 let (x, y) = refine_glint(img, cx, cy, area, peak, bg);
                 out.push(GlintObs {
                     x,
@@ -473,8 +481,11 @@ fn refine_glint(img: &Gray, x: f64, y: f64, area: usize, peak: f64, bg: f64) -> 
 }
 
 /// The blob at (`x`, `y`) of `area` pixels against its surround: the brightest
-/// pixel of the 3x3 about it and the median of a ring just outside it.
-fn surround(img: &Gray, x: f64, y: f64, area: usize) -> (f64, f64) {
+/// pixel of the 3x3 about it and the median of a ring just outside it, when the one
+/// stands at least `by` above the other. Most blobs do not (noise spots), and most of
+/// those are told by a count: the median is above a level when fewer than its rank's
+/// values lie at or below it; only the others' medians are selected.
+fn standing_out(img: &Gray, x: f64, y: f64, area: usize, by: f64) -> Option<(f64, f64)> {
     let r = (area as f64 / std::f64::consts::PI).sqrt();
     let (xi, yi) = (x.round() as isize, y.round() as isize);
     let mut peak = f32::NEG_INFINITY;
@@ -486,10 +497,22 @@ fn surround(img: &Gray, x: f64, y: f64, area: usize) -> (f64, f64) {
             }
         }
     }
-    (
-        peak as f64,
-        img_percentile_ring(img, [x, y], r + 2.5, r + 5.0, 0.5),
-    )
+    let (r0, r1) = (r + 2.5, r + 5.0);
+    // A millionth to spare, for the difference's rounding below.
+    let level = (peak as f64 - by + 1e-6) as f32;
+    let (mut n, mut at_or_below) = (0usize, 0usize);
+    ring_runs(img, [x, y], r0, r1, |run| {
+        n += run.len();
+        at_or_below += run.iter().filter(|&&v| v <= level).count();
+    });
+    // The median's rank (from 0) as `img_percentile_ring` takes it; none when the ring is
+    // empty (its median is then 0).
+    let rank = ((n.max(1) - 1) as f64 * 0.5) as usize;
+    if n > 0 && at_or_below <= rank {
+        return None;
+    }
+    let bg = img_percentile_ring(img, [x, y], r0, r1, 0.5);
+    (peak as f64 - bg >= by).then_some((peak as f64, bg))
 }
 
 /// The radial symmetry transform's six radii, in pixels of the image downscaled by
@@ -807,7 +830,8 @@ fn refine_local(
                 continue;
             }
             nms.resize(run.len(), false);
-            suppress(grad.parts(), gw, row + run.start - grad.x0, &mut nms);
+            let from = [(run.start as f64 - centre[0]) as f32, dy as f32];
+            suppress(grad.parts(), gw, row + run.start - grad.x0, from, &mut nms);
             for (x, _) in run.zip(&nms).filter(|(_, &keep)| keep) {
                 let dx = x as f64 - centre[0];
                 let (u, v) = ((dx * ca + dy * sa) * ia, (-dx * sa + dy * ca) * ib);
@@ -958,11 +982,14 @@ fn refine_local(
 /// Whether each pixel of a run of a gradients' box, from index `start` of its arrays
 /// (`width` wide) on, has a magnitude of at least 0.01 and is a maximum along its
 /// gradient: not below the magnitude of the pixel nearest a step along it, above that of
-/// the pixel nearest a step against it. The run lies at least a pixel inside the box.
+/// the pixel nearest a step against it; and whether its gradient points away from the
+/// centre enough for the edge loop's own test (below) to pass. The run lies at least a
+/// pixel inside the box; `from` is its first pixel's offset from the centre.
 fn suppress(
     (gx, gy, mag): (&[f32], &[f32], &[f32]),
     width: usize,
     start: usize,
+    from: [f32; 2],
     keep: &mut [bool],
 ) {
     crate::wide::with_avx2(
@@ -1006,7 +1033,15 @@ fn suppress(
                 let (ux, uy) = (gx[k] / m0, gy[k] / m0);
                 let mp = pick(k, weights(ux), weights(uy));
                 let mn = pick(k, weights(-ux), weights(-uy));
-                *keep = (m0 >= 0.01) & (m0 >= mp) & (m0 > mn);
+                // Pointing away from the centre: the edge loop asks, of the sub-pixel
+                // position p (within half a pixel of the pixel, along the gradient u), that
+                // u . (p - c) >= |p - c| / 2, which needs u . (x - c) >= |x - c| / 2 - 3/4
+                // here; tested with a quarter pixel to spare.
+                // (`as i32` first: a conversion of a usize to f32 does not vectorise.)
+                let (dx, dy) = (from[0] + k as i32 as f32, from[1]);
+                let r = (dx * dx + dy * dy).sqrt();
+                let out = gx[k] * dx + gy[k] * dy >= m0 * (0.5 * r - 1.0);
+                *keep = (m0 >= 0.01) & (m0 >= mp) & (m0 > mn) & out;
             }
         },
     )
@@ -1567,6 +1602,45 @@ mod tests {
             .map(|k| from + (to - from) * k as f64 / (n - 1) as f64)
             .map(|t| [cx + r * t.cos(), cy + r * t.sin()])
             .collect()
+    }
+
+    #[test]
+    fn a_blob_stands_out_as_its_ring_median_says() {
+        // Noise with bright spots of a few sizes: the count's early answer is the median's.
+        let (w, h) = (120, 100);
+        let mut rng = Rng::new(11);
+        let mut d: Vec<f32> = (0..w * h).map(|_| rng.range(0.3, 0.9) as f32).collect();
+        for k in 0..40 {
+            let (x, y) = (10 + (k * 37) % 100, 10 + (k * 53) % 80);
+            d[y * w + x] = rng.range(0.5, 1.0) as f32;
+        }
+        let img = Gray::new(w, h, d).unwrap();
+        let (mut some, mut none) = (0, 0);
+        for k in 0..400 {
+            let (x, y) = (
+                rng.range(-2.0, w as f64 + 2.0),
+                rng.range(-2.0, h as f64 + 2.0),
+            );
+            let (area, by) = (1 + k % 30, [0.05, 0.2, 0.4][k % 3]);
+            let (xi, yi) = (x.round() as isize, y.round() as isize);
+            let mut peak = f32::NEG_INFINITY;
+            for (px, py) in (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (xi + dx, yi + dy))) {
+                if (0..w as isize).contains(&px) && (0..h as isize).contains(&py) {
+                    peak = peak.max(img.at(px as usize, py as usize));
+                }
+            }
+            let r = (area as f64 / std::f64::consts::PI).sqrt();
+            let bg = img_percentile_ring(&img, [x, y], r + 2.5, r + 5.0, 0.5);
+            let expected = (peak as f64 - bg >= by).then_some((peak as f64, bg));
+            let got = standing_out(&img, x, y, area, by);
+            assert_eq!(got, expected, "blob at ({x}, {y}), area {area}, by {by}");
+            if got.is_some() {
+                some += 1;
+            } else {
+                none += 1;
+            }
+        }
+        assert!(some > 20 && none > 20, "{some} stand out, {none} do not");
     }
 
     #[test]
