@@ -46,6 +46,23 @@ impl Conic {
     }
 
     pub fn to_ellipse(&self) -> Option<Ellipse> {
+        let (cx, cy, ra, rb) = self.centre_axes()?;
+        let [a, b, c, ..] = self.0;
+        // The axis of the smaller eigenvalue is the major axis.
+        let theta = 0.5 * b.atan2(a - c);
+        Some(Ellipse {
+            cx,
+            cy,
+            a: ra,
+            b: rb,
+            angle_rad: theta + std::f64::consts::FRAC_PI_2,
+        })
+    }
+
+    /// [`Conic::to_ellipse`]'s centre and semi-axes (major first), without its angle (an
+    /// `atan2`, which RANSAC's checks of each sample's shape do not need).
+    #[inline]
+    pub fn centre_axes(&self) -> Option<(f64, f64, f64, f64)> {
         let [a, b, c, d, e, f] = self.0;
         let det = 4.0 * a * c - b * b;
         if det <= 0.0 {
@@ -62,16 +79,7 @@ impl Conic {
         if s1 <= 0.0 || s2 <= 0.0 {
             return None;
         }
-        // The axis of the smaller eigenvalue is the major axis.
-        let theta = 0.5 * b.atan2(a - c);
-        let (ra, rb) = (s2.sqrt(), s1.sqrt());
-        Some(Ellipse {
-            cx,
-            cy,
-            a: ra,
-            b: rb,
-            angle_rad: theta + std::f64::consts::FRAC_PI_2,
-        })
+        Some((cx, cy, s2.sqrt(), s1.sqrt()))
     }
 }
 

@@ -908,11 +908,13 @@ fn refine_local(
         let Some(c) = through_five(&sample) else {
             continue;
         };
-        let Some(e) = c.to_ellipse() else { continue };
-        if e.a > r0 * 2.2
-            || e.b < r0 * 0.4
-            || e.a / e.b > 4.5
-            || (e.cx - centre[0]).hypot(e.cy - centre[1]) > 0.6 * r0
+        let Some((ex, ey, ea, eb)) = c.centre_axes() else {
+            continue;
+        };
+        if ea > r0 * 2.2
+            || eb < r0 * 0.4
+            || ea / eb > 4.5
+            || (ex - centre[0]).hypot(ey - centre[1]) > 0.6 * r0
         {
             continue;
         }
@@ -1123,10 +1125,14 @@ fn straight_share(pts: &[[f64; 2]], tol: f64, rng: &mut Rng) -> f64 {
             continue;
         }
         let (nx, ny) = (-dy / len, dx / len);
-        let on = pts
-            .iter()
-            .filter(|r| ((r[0] - p[0]) * nx + (r[1] - p[1]) * ny).abs() < tol)
-            .count();
+        let on = crate::wide::with_avx2(
+            #[inline(always)]
+            || {
+                pts.iter()
+                    .map(|r| (((r[0] - p[0]) * nx + (r[1] - p[1]) * ny).abs() < tol) as usize)
+                    .sum::<usize>()
+            },
+        );
         best = best.max(on);
     }
     best as f64 / pts.len() as f64
