@@ -783,6 +783,11 @@ fn refine_local(
     let gw = grad.width;
     let mut nms: Vec<bool> = Vec::new();
     let mut pts: Vec<[f64; 2]> = Vec::new();
+    // Edge points this near a glint (squared: its equivalent radius and 3 px) are its rim.
+    let near_glint: Vec<(f64, f64, f64)> = glint_list
+        .iter()
+        .map(|g| (g.x, g.y, ((g.area_px as f64).sqrt() + 3.0).powi(2)))
+        .collect();
     let (ca, sa) = (prior.angle_rad.cos(), prior.angle_rad.sin());
     let (ia, ib) = (1.0 / prior.a, 1.0 / prior.b.max(1.0));
     // The sub-pixel offset moves an edge at most half a pixel, so a pixel whose own
@@ -876,10 +881,10 @@ fn refine_local(
                 if inside > dark_thr || (outside < dark_thr && outside - inside < min_step) {
                     continue;
                 }
-                if glint_list.iter().any(|g| {
-                    (g.x - px).powi(2) + (g.y - py).powi(2)
-                        < ((g.area_px as f64).sqrt() + 3.0).powi(2)
-                }) {
+                if near_glint
+                    .iter()
+                    .any(|&(gx, gy, r2)| (gx - px).powi(2) + (gy - py).powi(2) < r2)
+                {
                     continue;
                 }
                 pts.push([px, py]);
