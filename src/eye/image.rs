@@ -145,8 +145,17 @@ impl Gray {
             }
             if y % f == f - 1 {
                 let out = &mut data[(y / f) * sw..(y / f + 1) * sw];
-                for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
-                    *d = c.iter().sum::<f32>() * norm;
+                if f == 4 {
+                    // The tracker's factor, written out: the blocks' sums are then
+                    // independent of each other (the loop of a length known only when it
+                    // runs had waited on each addition). The same order, so the same sums.
+                    for (d, c) in out.iter_mut().zip(acc.chunks_exact(4)) {
+                        *d = (c[0] + c[1] + c[2] + c[3]) * norm;
+                    }
+                } else {
+                    for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
+                        *d = c.iter().sum::<f32>() * norm;
+                    }
                 }
             }
         }
