@@ -291,12 +291,15 @@ fn frst_dark_impl(
     peaks
 }
 
-/// `v.round()` for a vote's offset: half away from zero, exact for `|v|` below 2^22 (a
-/// vote's offset is at most the radius); beyond, or for NaN, some integer, without a
-/// panic. It vectorises: `as i32`, whose saturation the compiler leaves to one lane at a
-/// time, is not used. With AVX2, `trunc` is an instruction, not a library call.
+/// A vote's offset rounded half away from zero: `(v + 0.5f32.copysign(v)) as i32`
+/// (which is `v.round()` but just below a half, where the addition rounds up) for `|v|`
+/// below 2^22 and for NaN (0); a vote's offset is at most the radius, and NaN where a
+/// gradient's magnitude is infinite. Beyond 2^22 some integer, without a panic. It
+/// vectorises: `as i32`, whose saturation the compiler leaves to one lane at a time, is
+/// not used. With AVX2, `trunc` is an instruction, not a library call.
 #[inline(always)]
 fn round_f32(v: f32) -> i32 {
+    let v = if v.is_nan() { 0.0 } else { v };
     let t = (v + 0.5f32.copysign(v)).trunc();
     // Added to 1.5 * 2^23, an integer below 2^22 in size is the value's low bits.
     ((t + 12_582_912.0).to_bits() as i32).wrapping_sub(0x4B40_0000)
@@ -446,7 +449,7 @@ fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
 /// A glint's sub-pixel centre: the blob found above the bright threshold holds only
 /// its few saturated pixels, so the centre is taken again over a disc of 2 px more
 /// radius, weighting each pixel by how far it rises above 40 % of the way from the
-/// local background `bg` to the `peak` (from `surround`). The blurred flanks then
+/// local background `bg` to the `peak` (from `standing_out`). The blurred flanks then
 /// count, and the background does not (eye-eval, 600 frames: median error 0.14 ->
 /// 0.07 px).
 fn refine_glint(img: &Gray, x: f64, y: f64, area: usize, peak: f64, bg: f64) -> (f64, f64) {
@@ -498,7 +501,9 @@ fn standing_out(img: &Gray, x: f64, y: f64, area: usize, by: f64) -> Option<(f64
         }
     }
     let (r0, r1) = (r + 2.5, r + 5.0);
-    // A millionth to spare, for the difference's rounding below.
+    // A millionth to spare, for the difference's rounding below. (The count settles it
+    // only because no value is NaN, which `total_cmp` would order but `<=` not count:
+    // `glints` takes no image with one.)
     let level = (peak as f64 - by + 1e-6) as f32;
     let (mut n, mut at_or_below) = (0usize, 0usize);
     ring_runs(img, [x, y], r0, r1, |run| {
@@ -550,7 +555,7 @@ pub fn detect(img: &Gray, cfg: &PupilConfig) -> PupilObs {
             let blocks = |a: usize, b: usize, n: usize| (a / f)..=(b / f).min(n.max(1) - 1);
             for by in blocks(fl.y0, fl.y1, small.height) {
                 for bx in blocks(fl.x0, fl.x1, small.width) {
-                    // Each row's sum, then the rows' (the downscale's order).
+                    // Each row's sum, then the rows'.
                     let sum: f32 = (by * f..by * f + f)
                         .map(|y| {
                             (bx * f..bx * f + f)
@@ -1656,6 +1661,8 @@ mod tests {
 
     #[test]
     fn vote_offsets_round_half_away_from_zero() {
+        // What the transform rounded its offsets with before.
+        let cast = |v: f32| (v + 0.5f32.copysign(v)) as i32;
         // Quarters (halves among them, exactly), and values near halves.
         for i in -400..=400 {
             let v = i as f32 * 0.25;
@@ -1664,6 +1671,19 @@ mod tests {
                 assert_eq!(round_f32(v + d), (v + d).round() as i32, "{}", v + d);
             }
         }
+        // Just below a half the addition rounds up, as it did.
+        let below = |v: f32| v.next_down();
+        for v in [
+            below(0.5),
+            -below(0.5),
+            below(2.5),
+            -below(2.5),
+            below(-0.5),
+        ] {
+            assert_eq!(round_f32(v), cast(v), "{v}");
+        }
+        // NaN (an infinite gradient's direction) as the cast gave it: 0.
+        assert_eq!(round_f32(f32::NAN), 0);
         // The transform's own offsets: unit directions times the radii.
         let mut rng = Rng::new(3);
         for _ in 0..10_000 {
@@ -1671,7 +1691,7 @@ mod tests {
                 rng.range(-1.0, 1.0) as f32,
                 rng.range(1.0, 40.0).round() as f32,
             );
-            assert_eq!(round_f32(u * n), (u * n).round() as i32, "{u} * {n}");
+            assert_eq!(round_f32(u * n), cast(u * n), "{u} * {n}");
         }
         // No panic off the exact range.
         for v in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e30, -1e30] {
