@@ -563,6 +563,13 @@ mod tests {
     #[test]
     fn the_downscale_and_the_moments_are_those_computed_directly() {
         let img = noise(61, 47, 8);
+        // Another factor than the tracker's 4 (which has a loop of its own).
+        let three = img.downscale(3);
+        assert_eq!((three.width, three.height), (20, 15));
+        for (x, y) in [(0, 0), (7, 4), (19, 14)] {
+            let s: f32 = (0..9).map(|k| img.at(3 * x + k % 3, 3 * y + k / 3)).sum();
+            assert!((three.at(x, y) - s / 9.0).abs() < 1e-6, "{x},{y}");
+        }
         let (small, m, rows) = img.downscale_with_moments_rows(4);
         assert_eq!((small.width, small.height), (15, 11));
         for (y, &top) in rows.iter().enumerate() {

@@ -500,23 +500,16 @@ fn standing_out(img: &Gray, x: f64, y: f64, area: usize, by: f64) -> Option<(f64
             }
         }
     }
-    let (r0, r1) = (r + 2.5, r + 5.0);
-    // A millionth to spare, for the difference's rounding below. (The count settles it
-    // only because no value is NaN, which `total_cmp` would order but `<=` not count:
-    // `glints` takes no image with one.)
-    let level = (peak as f64 - by + 1e-6) as f32;
-    let (mut n, mut at_or_below) = (0usize, 0usize);
-    ring_runs(img, [x, y], r0, r1, |run| {
-        n += run.len();
-        at_or_below += run.iter().filter(|&&v| v <= level).count();
-    });
-    // The median's rank (from 0) as `img_percentile_ring` takes it; none when the ring is
-    // empty (its median is then 0).
-    let rank = ((n.max(1) - 1) as f64 * 0.5) as usize;
-    if n > 0 && at_or_below <= rank {
+    let mut keys = ring_keys(img, [x, y], r + 2.5, r + 5.0);
+    // The median is above `level` when no more of the keys than its rank lie at or below
+    // `level`'s (the keys' order is the selection's); a millionth to spare, for the
+    // difference's rounding below. An empty ring's median is 0: selected as the rest.
+    let level = total_order_key((peak as f64 - by + 1e-6) as f32);
+    let at_or_below = keys.iter().filter(|&&k| k <= level).count();
+    if !keys.is_empty() && at_or_below <= quantile_rank(keys.len(), 0.5) {
         return None;
     }
-    let bg = img_percentile_ring(img, [x, y], r0, r1, 0.5);
+    let bg = key_percentile(&mut keys, 0.5);
     (peak as f64 - bg >= by).then_some((peak as f64, bg))
 }
 
@@ -1045,18 +1038,23 @@ fn suppress(
                 let (ux, uy) = (gx[k] / m0, gy[k] / m0);
                 let mp = pick(k, weights(ux), weights(uy));
                 let mn = pick(k, weights(-ux), weights(-uy));
-                // Pointing away from the centre: the edge loop asks, of the sub-pixel
-                // position p (within half a pixel of the pixel, along the gradient u), that
-                // u . (p - c) >= |p - c| / 2, which needs u . (x - c) >= |x - c| / 2 - 3/4
-                // here; tested with a quarter pixel to spare.
                 // (`as i32` first: a conversion of a usize to f32 does not vectorise.)
-                let (dx, dy) = (from[0] + k as i32 as f32, from[1]);
-                let r = (dx * dx + dy * dy).sqrt();
-                let out = gx[k] * dx + gy[k] * dy >= m0 * (0.5 * r - 1.0);
+                let d = [from[0] + k as i32 as f32, from[1]];
+                let out = may_point_out([gx[k], gy[k]], m0, d);
                 *keep = (m0 >= 0.01) & (m0 >= mp) & (m0 > mn) & out;
             }
         },
     )
+}
+
+/// Whether an edge pixel at offset `d` from the centre, its gradient `g` of magnitude
+/// `m`, can pass the edge loop's outward test: of its sub-pixel position p (within half
+/// a pixel of it along the unit gradient u), u . (p - c) >= |p - c| / 2. That needs
+/// u . d >= |d| / 2 - 3/4; tested with a quarter pixel to spare.
+#[inline(always)]
+fn may_point_out(g: [f32; 2], m: f32, d: [f32; 2]) -> bool {
+    let r = (d[0] * d[0] + d[1] * d[1]).sqrt();
+    g[0] * d[0] + g[1] * d[1] >= m * (0.5 * r - 1.0)
 }
 
 /// The offset, -1, 0 or 1, from a pixel to the pixel nearest a step `t` (at most 1) from
@@ -1552,23 +1550,38 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
-    let k = ((v.len() - 1) as f64 * q) as usize;
-    *v.select_nth_unstable_by(k, f64::total_cmp).1
+    *v.select_nth_unstable_by(quantile_rank(v.len(), q), f64::total_cmp)
+        .1
 }
 
 /// [`percentile`] of [`ring_values`]: the same value, selected among the pixels' `f32`
 /// values as integers in the order of `f32::total_cmp` (integer comparisons, and no
 /// `f64` copy).
 fn img_percentile_ring(img: &Gray, c: [f64; 2], r0: f64, r1: f64, q: f64) -> f64 {
+    key_percentile(&mut ring_keys(img, c, r0, r1), q)
+}
+
+/// The ring's pixels ([`ring_runs`]) as [`total_order_key`]s.
+fn ring_keys(img: &Gray, c: [f64; 2], r0: f64, r1: f64) -> Vec<i32> {
     let mut keys: Vec<i32> = Vec::new();
     ring_runs(img, c, r0, r1, |run| {
         keys.extend(run.iter().map(|&v| total_order_key(v)))
     });
+    keys
+}
+
+/// The rank of the `q` quantile among `n` values (from 0), as the percentiles take it.
+fn quantile_rank(n: usize, q: f64) -> usize {
+    ((n.max(1) - 1) as f64 * q) as usize
+}
+
+/// The `q` quantile of the values whose keys are `keys` (0 when there are none), by
+/// selection. Reorders `keys`.
+fn key_percentile(keys: &mut [i32], q: f64) -> f64 {
     if keys.is_empty() {
         return 0.0;
     }
-    let k = ((keys.len() - 1) as f64 * q) as usize;
-    let key = *keys.select_nth_unstable(k).1;
+    let key = *keys.select_nth_unstable(quantile_rank(keys.len(), q)).1;
     f32::from_bits(flip_negatives(key) as u32) as f64
 }
 
@@ -1657,6 +1670,31 @@ mod tests {
             }
         }
         assert!(some > 20 && none > 20, "{some} stand out, {none} do not");
+    }
+
+    #[test]
+    fn suppression_keeps_every_pixel_the_outward_test_may_pass() {
+        // Random gradients and offsets from the centre: wherever a sub-pixel shift within
+        // half a pixel along the gradient passes the edge loop's test, the bound keeps the
+        // pixel; and it drops some pixels.
+        let mut rng = Rng::new(5);
+        let mut dropped = 0;
+        for _ in 0..20_000 {
+            let (m, a) = (rng.range(0.01, 2.0), rng.range(-3.2, 3.2));
+            let g = [(m * a.cos()) as f32, (m * a.sin()) as f32];
+            let m = (g[0] as f64).hypot(g[1] as f64) as f32;
+            let d = [rng.range(-90.0, 90.0) as f32, rng.range(-90.0, 90.0) as f32];
+            let (ux, uy) = ((g[0] / m) as f64, (g[1] / m) as f64);
+            let passes = (0..=20).any(|k| {
+                let off = -0.5 + k as f64 * 0.05;
+                let (px, py) = (d[0] as f64 + off * ux, d[1] as f64 + off * uy);
+                ux * px + uy * py >= 0.5 * px.hypot(py)
+            });
+            let kept = may_point_out(g, m, d);
+            assert!(kept || !passes, "g {g:?}, d {d:?}");
+            dropped += !kept as usize;
+        }
+        assert!(dropped > 5_000, "{dropped} dropped");
     }
 
     #[test]
