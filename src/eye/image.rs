@@ -145,16 +145,18 @@ impl Gray {
             }
             if y % f == f - 1 {
                 let out = &mut data[(y / f) * sw..(y / f + 1) * sw];
-                if f == 4 {
-                    // The tracker's factor, written out: the blocks' sums are then
-                    // independent of each other (the loop of a length known only when it
-                    // runs had waited on each addition). The same order, so the same sums.
-                    for (d, c) in out.iter_mut().zip(acc.chunks_exact(4)) {
-                        *d = (c[0] + c[1] + c[2] + c[3]) * norm;
-                    }
-                } else {
-                    for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
-                        *d = c.iter().sum::<f32>() * norm;
+                // The tracker's factor (4) and those near it with a length known when
+                // compiled: the blocks' sums are then independent of each other (the loop of
+                // a length known only when it runs had waited on each addition). The same
+                // order, so the same sums.
+                match f {
+                    4 => block_means::<4>(out, &acc, norm),
+                    5 => block_means::<5>(out, &acc, norm),
+                    6 => block_means::<6>(out, &acc, norm),
+                    _ => {
+                        for (d, c) in out.iter_mut().zip(acc.chunks_exact(f)) {
+                            *d = c.iter().sum::<f32>() * norm;
+                        }
                     }
                 }
             }
@@ -309,27 +311,28 @@ impl Gray {
         let (x0, y0) = (x0.max(1), y0.max(1));
         let (x1, y1) = (x1.min(w - 1).max(x0), y1.min(h - 1).max(y0));
         let (bw, bh) = (x1 - x0, y1 - y0);
-        let mut gx = vec![0.0; bw * bh];
-        let mut gy = vec![0.0; bw * bh];
-        for y in y0..y1 {
-            for x in x0..x1 {
-                let p = |dx: isize, dy: isize| {
-                    self.data[(y as isize + dy) as usize * w + (x as isize + dx) as usize]
-                };
-                let i = (y - y0) * bw + (x - x0);
-                gx[i] =
-                    (p(1, -1) + 2.0 * p(1, 0) + p(1, 1) - p(-1, -1) - 2.0 * p(-1, 0) - p(-1, 1))
-                        * 0.125;
-                gy[i] =
-                    (p(-1, 1) + 2.0 * p(0, 1) + p(1, 1) - p(-1, -1) - 2.0 * p(0, -1) - p(1, -1))
-                        * 0.125;
+        let (mut gx, mut gy, mut mag) =
+            (vec![0.0; bw * bh], vec![0.0; bw * bh], vec![0.0; bw * bh]);
+        if bw > 0 {
+            let rows = gx
+                .chunks_exact_mut(bw)
+                .zip(gy.chunks_exact_mut(bw))
+                .zip(mag.chunks_exact_mut(bw));
+            for (y, ((ox, oy), om)) in (y0..y1).zip(rows) {
+                // The rows above, at and below, each from a column before the box to one
+                // after it, as slices of the box's width (so that the loop vectorises).
+                let cols = |r: usize, d: usize| &self.data[r * w + x0 + d - 1..][..bw];
+                let (al, am, ar) = (cols(y - 1, 0), cols(y - 1, 1), cols(y - 1, 2));
+                let (bl, br) = (cols(y, 0), cols(y, 2));
+                let (cl, cm, cr) = (cols(y + 1, 0), cols(y + 1, 1), cols(y + 1, 2));
+                for i in 0..bw {
+                    // The same sums in the same order as pixel by pixel.
+                    let x = (ar[i] + 2.0 * br[i] + cr[i] - al[i] - 2.0 * bl[i] - cl[i]) * 0.125;
+                    let y = (cl[i] + 2.0 * cm[i] + cr[i] - al[i] - 2.0 * am[i] - ar[i]) * 0.125;
+                    (ox[i], oy[i], om[i]) = (x, y, (x * x + y * y).sqrt());
+                }
             }
         }
-        let mag = gx
-            .iter()
-            .zip(&gy)
-            .map(|(a, b)| (a * a + b * b).sqrt())
-            .collect();
         Gradients {
             x0,
             y0,
@@ -339,6 +342,15 @@ impl Gray {
             gy,
             mag,
         }
+    }
+}
+
+/// Each block of `N` of `acc`'s values summed in order, times `norm`, into `out`.
+#[inline(always)]
+fn block_means<const N: usize>(out: &mut [f32], acc: &[f32], norm: f32) {
+    for (d, c) in out.iter_mut().zip(acc.chunks_exact(N)) {
+        let c: &[f32; N] = c.try_into().expect("a chunk of N");
+        *d = c[1..].iter().fold(c[0], |s, &v| s + v) * norm;
     }
 }
 
@@ -563,15 +575,31 @@ mod tests {
     #[test]
     fn the_downscale_and_the_moments_are_those_computed_directly() {
         let img = noise(61, 47, 8);
-        // Another factor than the tracker's 4 (which has a loop of its own).
+        // A factor with no loop of its own.
         let three = img.downscale(3);
         assert_eq!((three.width, three.height), (20, 15));
         for (x, y) in [(0, 0), (7, 4), (19, 14)] {
             let s: f32 = (0..9).map(|k| img.at(3 * x + k % 3, 3 * y + k / 3)).sum();
             assert!((three.at(x, y) - s / 9.0).abs() < 1e-6, "{x},{y}");
         }
-        let (small, m, rows) = img.downscale_with_moments_rows(4);
-        assert_eq!((small.width, small.height), (15, 11));
+        // And the factors with loops of their own (the tracker's 4 among them).
+        for (f, w, h) in [(4, 15, 11), (5, 12, 9), (6, 10, 7)] {
+            let small = img.downscale(f);
+            assert_eq!((small.width, small.height), (w, h));
+            for y in 0..h {
+                for x in 0..w {
+                    let mut s = 0.0;
+                    for dy in 0..f {
+                        for dx in 0..f {
+                            s += img.at(f * x + dx, f * y + dy);
+                        }
+                    }
+                    let mean = s / (f * f) as f32;
+                    assert!((small.at(x, y) - mean).abs() < 1e-6, "{f}: {x},{y}");
+                }
+            }
+        }
+        let (_, m, rows) = img.downscale_with_moments_rows(4);
         for (y, &top) in rows.iter().enumerate() {
             let row = &img.data[y * 61..(y + 1) * 61];
             assert_eq!(
@@ -581,17 +609,6 @@ mod tests {
             );
         }
         assert_eq!(rows.len(), 47);
-        for y in 0..11 {
-            for x in 0..15 {
-                let mut s = 0.0;
-                for dy in 0..4 {
-                    for dx in 0..4 {
-                        s += img.at(4 * x + dx, 4 * y + dy);
-                    }
-                }
-                assert!((small.at(x, y) - s / 16.0).abs() < 1e-6, "{x},{y}");
-            }
-        }
         let n = img.data.len() as f64;
         let mean = img.data.iter().map(|&v| v as f64).sum::<f64>() / n;
         let var = img

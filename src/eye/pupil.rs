@@ -130,15 +130,14 @@ fn frst_dark_impl(
             listed[len] = x as u32;
             len += (g > beta) as usize;
         }
-        let y = (grad.y0 + y) as i32;
-        for &x in &listed[..len] {
-            let x = x as usize;
-            sx.push((grad.x0 + x) as i32);
-            sy.push(y);
-            su.push(rx[x]);
-            sv.push(ry[x]);
-            sg.push(rm[x]);
-        }
+        // Each array extended on its own (a loop of one kind of load and store, its
+        // length known, not five pushes each checking the capacity).
+        let (listed, x0) = (&listed[..len], grad.x0 as i32);
+        sx.extend(listed.iter().map(|&x| x0 + x as i32));
+        sy.extend(std::iter::repeat_n((grad.y0 + y) as i32, len));
+        su.extend(listed.iter().map(|&x| rx[x as usize]));
+        sv.extend(listed.iter().map(|&x| ry[x as usize]));
+        sg.extend(listed.iter().map(|&x| rm[x as usize]));
     }
     let len = sx.len();
     // The directions, divided eight at a time.
@@ -1870,7 +1869,10 @@ mod tests {
         assert!((e.cx - 130.0).hypot(e.cy - 90.0) < 0.2, "{e:?}");
         // The slit was the first candidate, so this exercised the fallback.
         let (x, y, _) = peaks[0];
-        assert!(y * 4 < 40, "strongest peak at {x},{y}: {peaks:?}");
+        assert!(
+            y * cfg.coarse_scale < 40,
+            "strongest peak at {x},{y}: {peaks:?}"
+        );
     }
 
     #[test]
