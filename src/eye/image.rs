@@ -145,7 +145,7 @@ impl Gray {
             }
             if y % f == f - 1 {
                 let out = &mut data[(y / f) * sw..(y / f + 1) * sw];
-                // The tracker's factor (4) and those near it with a length known when
+                // The tracker's factor (6) and those near it with a length known when
                 // compiled: the blocks' sums are then independent of each other (the loop of
                 // a length known only when it runs had waited on each addition). The same
                 // order, so the same sums.
@@ -582,7 +582,7 @@ mod tests {
             let s: f32 = (0..9).map(|k| img.at(3 * x + k % 3, 3 * y + k / 3)).sum();
             assert!((three.at(x, y) - s / 9.0).abs() < 1e-6, "{x},{y}");
         }
-        // And the factors with loops of their own (the tracker's 4 among them).
+        // And the factors with loops of their own (the tracker's 6 among them).
         for (f, w, h) in [(4, 15, 11), (5, 12, 9), (6, 10, 7)] {
             let small = img.downscale(f);
             assert_eq!((small.width, small.height), (w, h));

@@ -17,7 +17,8 @@ pub struct PupilConfig {
     /// Pupil radius range in pixels of the full image.
     pub min_radius_px: f64,
     pub max_radius_px: f64,
-    /// Downscale factor for the radial symmetry transform.
+    /// Downscale factor for the radial symmetry transform: 6 makes a 400x400 frame 66x66
+    /// (eye-eval: the accuracy targets met as with 4, in less time; see the README).
     pub coarse_scale: usize,
     /// Radial strictness of the transform.
     pub frst_alpha: f64,
@@ -35,7 +36,7 @@ impl Default for PupilConfig {
         PupilConfig {
             min_radius_px: 8.0,
             max_radius_px: 80.0,
-            coarse_scale: 4,
+            coarse_scale: 6,
             frst_alpha: 2.0,
             min_symmetry: 0.0,
             ransac_iterations: 200,
