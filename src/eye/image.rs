@@ -327,9 +327,9 @@ impl Gray {
                 let (cl, cm, cr) = (cols(y + 1, 0), cols(y + 1, 1), cols(y + 1, 2));
                 for i in 0..bw {
                     // The same sums in the same order as pixel by pixel.
-                    let x = (ar[i] + 2.0 * br[i] + cr[i] - al[i] - 2.0 * bl[i] - cl[i]) * 0.125;
-                    let y = (cl[i] + 2.0 * cm[i] + cr[i] - al[i] - 2.0 * am[i] - ar[i]) * 0.125;
-                    (ox[i], oy[i], om[i]) = (x, y, (x * x + y * y).sqrt());
+                    let sx = (ar[i] + 2.0 * br[i] + cr[i] - al[i] - 2.0 * bl[i] - cl[i]) * 0.125;
+                    let sy = (cl[i] + 2.0 * cm[i] + cr[i] - al[i] - 2.0 * am[i] - ar[i]) * 0.125;
+                    (ox[i], oy[i], om[i]) = (sx, sy, (sx * sx + sy * sy).sqrt());
                 }
             }
         }

@@ -514,7 +514,7 @@ fn standing_out(img: &Gray, x: f64, y: f64, area: usize, by: f64) -> Option<(f64
 }
 
 /// The radial symmetry transform's six radii, in pixels of the image downscaled by
-/// `cfg.coarse_scale`, spanning the configured pupil radii.
+/// `cfg.coarse_scale`, spanning the configured pupil radii (the smallest at least 2).
 fn coarse_radii(cfg: &PupilConfig) -> Vec<usize> {
     let f = cfg.coarse_scale.max(1) as f64;
     let (a, b) = (
