@@ -54,6 +54,11 @@ pub struct RgbdFrame {
     /// Metres along the optical axis; 0 where there is no depth.
     pub depth_m: Vec<f32>,
     pub intrinsics: Intrinsics,
+    /// Milliseconds the driver spent simulating the device for this frame (the twin's
+    /// rendering and D435i depth model): work a real camera does in its own hardware
+    /// before the host is handed the frame. Kept out of the image acquisition the
+    /// pipeline times; 0 from real and recorded devices.
+    pub simulated_ms: f64,
 }
 
 /// The near-eye images of one instant, ordered as the tracker calibration's eyes and
@@ -62,6 +67,9 @@ pub struct RgbdFrame {
 pub struct EyeFrame {
     pub images: Vec<Gray>,
     pub time_s: f64,
+    /// Milliseconds the driver spent simulating the cameras for these images (the twin's
+    /// rendering), as [`RgbdFrame::simulated_ms`]; 0 from real and recorded devices.
+    pub simulated_ms: f64,
 }
 
 /// A frame of the head's scene camera (the user's view), with the calibration a driver
@@ -238,7 +246,8 @@ impl PipelineError {
 /// Milliseconds spent in each stage of one decision (the paper's Table III).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Latency {
-    /// Waiting for the drivers: one eye frame (four images) and the RGB-D frame.
+    /// Waiting for the drivers: one eye frame (four images) and the RGB-D frame, less
+    /// the time a simulated device spent making them (`sensor_simulation`).
     pub image_acquisition: f64,
     /// Crop and normalisation of the network's input.
     pub preprocessing: f64,
@@ -246,7 +255,13 @@ pub struct Latency {
     pub gaze_estimation: f64,
     /// GraspFormer's forward pass, decoding and fusion.
     pub grasp_detection: f64,
+    /// Acquisition, preprocessing, gaze estimation and grasp detection.
     pub total: f64,
+    /// What the twin spent simulating the same frames (rendering, the depth model): in
+    /// hardware that is the cameras' own work, so it is in no stage above nor in the total.
+    /// 0 on real and recorded devices.
+    #[serde(default)]
+    pub sensor_simulation: f64,
 }
 
 /// What the pipeline saw and decided in one pick.
@@ -288,6 +303,12 @@ pub struct Pipeline<'m> {
     pub model: &'m GraspFormer,
     pub chain: Chain,
     pub device: Device,
+}
+
+/// Milliseconds since `start` that were the driver's own (the device's simulation, if any,
+/// taken out).
+fn driver_ms(start: Instant, simulated_ms: f64) -> f64 {
+    (start.elapsed().as_secs_f64() * 1e3 - simulated_ms).max(0.0)
 }
 
 fn arr(p: &Point3<f64>) -> [f64; 3] {
@@ -481,28 +502,31 @@ impl<'m> Pipeline<'m> {
         out
     }
 
-    /// Waits for a dwell-confirmed fixation and returns its ray in the base frame.
+    /// Waits for a dwell-confirmed fixation and returns its ray in the base frame, the
+    /// head's pose, and the mean time per eye frame of acquisition, sensor simulation and
+    /// gaze estimation.
     fn fixate<R: Sensors>(
         &self,
         rig: &mut R,
         log: &mut PickLog,
         observer: &mut dyn PickObserver,
-    ) -> Result<(GazeRay, Pose, f64, f64), PipelineError> {
+    ) -> Result<(GazeRay, Pose, Latency), PipelineError> {
         let base_from_head = rig.base_from_head()?;
         let mut filter = FixationFilter::new(self.cfg.fixation.clone());
         let (mut frames, mut with_gaze) = (0usize, 0usize);
-        let (mut acq, mut est) = (0.0, 0.0);
+        let (mut acq, mut sim, mut est) = (0.0, 0.0, 0.0);
         let mut t0 = None;
         loop {
             let a = Instant::now();
             let frame = rig.eyes()?;
-            acq += a.elapsed().as_secs_f64();
+            acq += driver_ms(a, frame.simulated_ms);
+            sim += frame.simulated_ms;
             let start = *t0.get_or_insert(frame.time_s);
             frames += 1;
             let b = Instant::now();
             let obs = self.observe(&frame);
             let ray = gaze_ray(&obs, &self.calib.tracker, self.cfg.mode);
-            est += b.elapsed().as_secs_f64();
+            est += b.elapsed().as_secs_f64() * 1e3;
             with_gaze += ray.is_some() as usize;
             let to_base = |r: GazeRay| GazeRay {
                 origin: base_from_head * r.origin,
@@ -515,7 +539,13 @@ impl<'m> Pipeline<'m> {
                 log.fixation_s = Some(f.end_s - start);
                 let ray = to_base(f.ray);
                 let n = frames as f64;
-                return Ok((ray, base_from_head, acq / n * 1e3, est / n * 1e3));
+                let times = Latency {
+                    image_acquisition: acq / n,
+                    sensor_simulation: sim / n,
+                    gaze_estimation: est / n,
+                    ..Latency::default()
+                };
+                return Ok((ray, base_from_head, times));
             }
             if frame.time_s - start > self.cfg.fixation_timeout_s {
                 log.eye_frames = frames;
@@ -547,7 +577,7 @@ impl<'m> Pipeline<'m> {
         let cloud = self.cloud(&frame, &base_from_camera);
 
         // The user's choice.
-        let (ray, base_from_head, eye_acq_ms, eye_ms) = self.fixate(rig, log, observer)?;
+        let (ray, base_from_head, eye_times) = self.fixate(rig, log, observer)?;
         log.gaze_origin_base = Some(arr(&ray.origin));
         log.gaze_direction_base = Some(ray.direction.into_inner().into());
         log.gaze_sigma_deg = Some(ray.sigma_rad.to_degrees());
@@ -601,8 +631,8 @@ impl<'m> Pipeline<'m> {
             }
         }
         let grasp = found?;
-        let gaze_estimation = eye_ms + intersect_ms;
-        let image_acquisition = eye_acq_ms + times.image_acquisition;
+        let gaze_estimation = eye_times.gaze_estimation + intersect_ms;
+        let image_acquisition = eye_times.image_acquisition + times.image_acquisition;
         log.latency = Latency {
             image_acquisition,
             gaze_estimation,
@@ -610,6 +640,7 @@ impl<'m> Pipeline<'m> {
                 + times.preprocessing
                 + gaze_estimation
                 + times.grasp_detection,
+            sensor_simulation: eye_times.sensor_simulation + times.sensor_simulation,
             ..times
         };
 
@@ -676,7 +707,8 @@ impl<'m> Pipeline<'m> {
         self.move_camera(rig, &close)?;
         let a = Instant::now();
         let frame = rig.rgbd()?;
-        times.image_acquisition += a.elapsed().as_secs_f64() * 1e3;
+        times.image_acquisition += driver_ms(a, frame.simulated_ms);
+        times.sensor_simulation += frame.simulated_ms;
         log.views += 1;
         let base_from_camera = self.base_from_camera(rig)?;
         observer.rgbd("grasp", &frame, &base_from_camera);

@@ -684,6 +684,7 @@ impl Replay {
             rgb,
             depth_m,
             intrinsics,
+            simulated_ms: 0.0,
         })
     }
 
@@ -704,6 +705,7 @@ impl Replay {
         Ok(EyeFrame {
             images: out,
             time_s,
+            simulated_ms: 0.0,
         })
     }
 

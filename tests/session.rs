@@ -62,6 +62,12 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     }
     assert_eq!(r["matches_recording"], true);
     assert_eq!(r["events_left"], 0, "the replay used the whole recording");
+    // Live, the simulated cameras' rendering was timed apart from acquisition; a
+    // recording's frames are read, not simulated.
+    let sim = |log: &Value| log["latency"]["sensor_simulation"].as_f64();
+    assert!(sim(&live).is_some_and(|ms| ms > 0.0), "{}", live["latency"]);
+    assert_eq!(sim(&r["pick"]), Some(0.0), "{}", r["pick"]["latency"]);
+    assert!(r["pick"]["latency"]["total"].as_f64() > Some(0.0));
 
     // The same through a rig file whose devices all replay.
     let rig = d.join("replay.toml");

@@ -115,6 +115,18 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
         report.per_category
     );
     assert!(report.latency_ms.total > 0.0);
+    // The simulated cameras' rendering is timed apart: in no stage and not in the total.
+    for r in rows.iter().filter(|r| r.latency_ms.total > 0.0) {
+        let l = &r.latency_ms;
+        assert!(l.sensor_simulation > 0.0, "trial {}: {l:?}", r.trial);
+        let stages = l.image_acquisition + l.preprocessing + l.gaze_estimation + l.grasp_detection;
+        assert!((l.total - stages).abs() < 1e-9, "trial {}: {l:?}", r.trial);
+    }
+    assert!(
+        report.latency_ms.total_with_sensor_simulation > report.latency_ms.total,
+        "{:?}",
+        report.latency_ms
+    );
 
     // Two shards of one object's trials, merged, equal the unsharded trials.
     let one = &reg.objects[0];

@@ -22,6 +22,7 @@ use crate::robot::kinematics::Chain;
 use crate::scene::Scene;
 use crate::sim::{SimArm, SimWorld};
 use nalgebra::Point3;
+use std::time::Instant;
 
 use super::user::SimUser;
 
@@ -104,6 +105,8 @@ impl<'r> SimRig<'r> {
 
 impl Sensors for SimRig<'_> {
     fn rgbd(&mut self) -> Result<RgbdFrame, DriverError> {
+        // The camera's own work: the image and the depth the D435i computes on board.
+        let simulating = Instant::now();
         let world = &self.arm.world;
         let camera = hand_camera(world);
         let instances = self.meshes.instances(world);
@@ -121,6 +124,8 @@ impl Sensors for SimRig<'_> {
         let mm = self
             .depth_model
             .apply_to(&frame, &k, |id| material_of(world, id), seed);
+        let simulated_ms = simulating.elapsed().as_secs_f64() * 1e3;
+        // The driver's: its frames' formats to the pipeline's.
         let rgb: Vec<u8> = frame
             .color
             .chunks_exact(4)
@@ -133,6 +138,7 @@ impl Sensors for SimRig<'_> {
             rgb,
             depth_m: mm.iter().map(|&d| d as f32 / 1000.0).collect(),
             intrinsics: k,
+            simulated_ms,
         })
     }
 
@@ -142,6 +148,7 @@ impl Sensors for SimRig<'_> {
         }
         let (t, states) = self.user.frame(&self.world_from_head);
         let mut images = Vec::new();
+        let mut simulated_ms = 0.0;
         for (e, (_, _, cams)) in self.rig.eyes.iter().enumerate() {
             let Some(state) = states.get(e) else {
                 continue;
@@ -153,17 +160,25 @@ impl Sensors for SimRig<'_> {
                     noise_seed: (noise & 0x7fff_ffff) as u32,
                     ..self.near_eye.clone()
                 };
+                // The camera's own work: its 8-bit image.
+                let simulating = Instant::now();
                 let img = self
                     .renderer
                     .render_near_eye(cam, state, &settings)
                     .map_err(|e| device("simulated near-eye camera", e))?;
+                let bytes = img.to_u8();
+                simulated_ms += simulating.elapsed().as_secs_f64() * 1e3;
                 images.push(
-                    Gray::from_u8(img.width as usize, img.height as usize, &img.to_u8())
+                    Gray::from_u8(img.width as usize, img.height as usize, &bytes)
                         .map_err(|e| device("simulated near-eye camera", e))?,
                 );
             }
         }
-        Ok(EyeFrame { images, time_s: t })
+        Ok(EyeFrame {
+            images,
+            time_s: t,
+            simulated_ms,
+        })
     }
 
     fn base_from_head(&mut self) -> Result<Pose, DriverError> {

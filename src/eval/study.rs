@@ -826,8 +826,13 @@ pub struct LatencyTable {
     pub grasp_detection: BTreeMap<String, f64>,
     /// With the shipped model.
     pub total: f64,
-    /// The same without image acquisition (in the twin that is rendering, not a camera).
-    pub total_without_acquisition: f64,
+    /// The twin's simulation of the same frames (rendering, the D435i model), which real
+    /// cameras do in their own hardware: in no stage and not in `total`.
+    #[serde(default)]
+    pub sensor_simulation: f64,
+    /// `total` with the sensor simulation added (each decision's sum, then the median).
+    #[serde(default)]
+    pub total_with_sensor_simulation: f64,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -940,7 +945,8 @@ pub fn report(
             gaze_estimation: m(|l| l.gaze_estimation),
             grasp_detection,
             total: m(|l| l.total),
-            total_without_acquisition: m(|l| l.total - l.image_acquisition),
+            sensor_simulation: m(|l| l.sensor_simulation),
+            total_with_sensor_simulation: m(|l| l.total + l.sensor_simulation),
         },
         gaze_point_error_m_median: (!errs.is_empty()).then(|| median(errs)),
     }
@@ -1030,7 +1036,7 @@ pub fn markdown(r: &Report) -> String {
     }
     let l = &r.latency_ms;
     s += &format!(
-        "\n## Table III: latency (ms, median per decision)\n\n| stage | twin | paper |\n|---|---|---|\n| image acquisition (twin: rendering) | {:.2} | 0.01 |\n| image preprocessing | {:.2} | 0.2 |\n| gaze point estimation | {:.2} | 3 |\n",
+        "\n## Table III: latency (ms, median per decision)\n\n| stage | twin | paper |\n|---|---|---|\n| image acquisition (frames from the drivers) | {:.2} | 0.01 |\n| image preprocessing | {:.2} | 0.2 |\n| gaze point estimation | {:.2} | 3 |\n",
         l.image_acquisition, l.preprocessing, l.gaze_estimation
     );
     let paper_gd = [("tiny", "47"), ("small", "56"), ("base", "88")];
@@ -1043,8 +1049,9 @@ pub fn markdown(r: &Report) -> String {
         s += &format!("| grasp detection, GraspFormer {cfg} | {ms:.1} | {p} |\n");
     }
     s += &format!(
-        "| total, shipped model | {:.1} | 50.21 (tiny, GPU) |\n| total without acquisition | {:.1} | |\n",
-        l.total, l.total_without_acquisition
+        "| total, shipped model | {:.1} | 50.21 (tiny, GPU) |\n\nNot in the total: the twin's simulation of the cameras (rendering, the D435i \
+         model), which real cameras do in their own hardware, {:.1} ms; the total with it {:.1} ms.\n",
+        l.total, l.sensor_simulation, l.total_with_sensor_simulation
     );
     s
 }

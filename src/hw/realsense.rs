@@ -146,6 +146,7 @@ impl RgbdCamera for RealSense {
                 cx: k.ppx() as f64,
                 cy: k.ppy() as f64,
             },
+            simulated_ms: 0.0,
         })
     }
 }

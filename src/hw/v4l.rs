@@ -302,6 +302,7 @@ impl EyeCameras for V4lEyes {
         Ok(EyeFrame {
             images,
             time_s: time_s.unwrap_or(0.0),
+            simulated_ms: 0.0,
         })
     }
 }
