@@ -246,8 +246,9 @@ impl PipelineError {
 /// Milliseconds spent in each stage of one decision (the paper's Table III).
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Latency {
-    /// Waiting for the drivers: one eye frame (four images) and the RGB-D frame, less
-    /// the time a simulated device spent making them (`sensor_simulation`).
+    /// Waiting for the drivers: an eye frame (four images; the mean over the fixation's
+    /// frames) and each grasp view's RGB-D frame, less the time a simulated device spent
+    /// making them (`sensor_simulation`).
     pub image_acquisition: f64,
     /// Crop and normalisation of the network's input.
     pub preprocessing: f64,
@@ -257,9 +258,9 @@ pub struct Latency {
     pub grasp_detection: f64,
     /// Acquisition, preprocessing, gaze estimation and grasp detection.
     pub total: f64,
-    /// What the twin spent simulating the same frames (rendering, the depth model): in
-    /// hardware that is the cameras' own work, so it is in no stage above nor in the total.
-    /// 0 on real and recorded devices.
+    /// What the twin spent simulating the same frames (rendering, the depth model), counted
+    /// as `image_acquisition` is: in hardware that is the cameras' own work, so it is in no
+    /// stage above nor in the total. 0 on real and recorded devices.
     #[serde(default)]
     pub sensor_simulation: f64,
 }

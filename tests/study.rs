@@ -119,6 +119,13 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
     for r in rows.iter().filter(|r| r.latency_ms.total > 0.0) {
         let l = &r.latency_ms;
         assert!(l.sensor_simulation > 0.0, "trial {}: {l:?}", r.trial);
+        // Rendering a near-eye image alone takes tens of ms; handing frames over, under
+        // a millisecond. Counted in acquisition, the rendering would break this.
+        assert!(
+            l.image_acquisition < l.sensor_simulation,
+            "trial {}: {l:?}",
+            r.trial
+        );
         let stages = l.image_acquisition + l.preprocessing + l.gaze_estimation + l.grasp_detection;
         assert!((l.total - stages).abs() < 1e-9, "trial {}: {l:?}", r.trial);
     }
