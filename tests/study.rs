@@ -28,6 +28,7 @@ struct Bounds {
     min_detected_rate: f64,
     min_grasp_rate: Option<f64>,
     max_gaze_point_error_m: f64,
+    max_gaze_error_deg: f64,
 }
 
 fn regression() -> Regression {
@@ -80,14 +81,15 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
     let grasped = rows.iter().filter(|r| r.grasped).count() as f64 / n;
     for r in &rows {
         eprintln!(
-            "trial {} {}: detected {} grasped {} {:?} {:?} gaze error {:?}",
+            "trial {} {}: detected {} grasped {} {:?} {:?} gaze error {:?} m, {:?} deg",
             r.trial,
             r.object,
             r.detected,
             r.grasped,
             r.failure,
             r.failure_detail,
-            r.gaze_point_error_m
+            r.gaze_point_error_m,
+            r.gaze_error_deg
         );
         // Failures are named, successes are not.
         assert_eq!(r.failure.is_none(), r.grasped, "{r:?}");
@@ -107,6 +109,18 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
     assert!(
         gaze <= reg.bounds.max_gaze_point_error_m,
         "gaze point off by {gaze} m"
+    );
+    let angle = report.gaze_error_deg.as_ref().expect("gaze rays");
+    assert_eq!(
+        angle.n,
+        rows.iter()
+            .filter(|r| r.log.gaze_direction_base.is_some())
+            .count(),
+        "every fixation's ray has its error"
+    );
+    assert!(
+        angle.median <= reg.bounds.max_gaze_error_deg,
+        "gaze ray off by {angle:?} deg"
     );
     assert_eq!(
         report.per_category.len(),

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::assets::ObjectLibrary;
@@ -148,6 +148,11 @@ pub struct TrialRow {
     pub failure_detail: Option<String>,
     /// Distance from the gaze point to the intended object's surface centre.
     pub gaze_point_error_m: Option<f64>,
+    /// Angle between the fixation's gaze ray and the line from its origin to the intended
+    /// object's centre (degrees): the ray's error on the trial, the user's own fixation
+    /// jitter and the error of the ray's origin included.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gaze_error_deg: Option<f64>,
     pub lifted_m: f64,
     pub eye_frames: usize,
     pub sim_time_s: f64,
@@ -537,6 +542,14 @@ impl StudyContext {
             let p = rig.world().world_from_base * Point3::from(g);
             (p - aim).norm()
         });
+        let gaze_error_deg = log
+            .gaze_origin_base
+            .zip(log.gaze_direction_base)
+            .map(|(o, d)| {
+                let want = rig.world().world_from_base.inverse() * aim - Point3::from(o);
+                Vector3::from(d).angle(&want).to_degrees()
+            })
+            .filter(|a| a.is_finite());
         let (mut failure, mut detail) = (None, None);
         let mut grasped = false;
         let mut place = PlaceOutcome::default();
@@ -615,6 +628,7 @@ impl StudyContext {
             failure,
             failure_detail: detail,
             gaze_point_error_m,
+            gaze_error_deg,
             lifted_m: w.object_com(target).z - z0,
             eye_frames: log.eye_frames,
             sim_time_s: w.time_s(),
@@ -847,6 +861,18 @@ pub struct Report {
     /// Medians over the trials that reached each stage.
     pub latency_ms: LatencyTable,
     pub gaze_point_error_m_median: Option<f64>,
+    /// The trials' gaze error (`TrialRow::gaze_error_deg`): median and 95th percentile over
+    /// the trials that have one (rows from before it was recorded have none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gaze_error_deg: Option<Percentiles>,
+}
+
+/// A median and a 95th percentile, of `n` values.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Percentiles {
+    pub median: f64,
+    pub p95: f64,
+    pub n: usize,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -855,6 +881,21 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
+}
+
+/// The median (as [`median`] takes it) and the 95th percentile (nearest rank) of `v`;
+/// `None` when it is empty.
+fn percentiles(mut v: Vec<f64>) -> Option<Percentiles> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(Percentiles {
+        median: v[n / 2],
+        p95: v[((0.95 * n as f64).ceil() as usize).clamp(1, n) - 1],
+        n,
+    })
 }
 
 /// The report of a set of rows.
@@ -949,6 +990,7 @@ pub fn report(
             total_with_sensor_simulation: m(|l| l.total + l.sensor_simulation),
         },
         gaze_point_error_m_median: (!errs.is_empty()).then(|| median(errs)),
+        gaze_error_deg: percentiles(rows.iter().filter_map(|r| r.gaze_error_deg).collect()),
     }
 }
 
@@ -1026,6 +1068,12 @@ pub fn markdown(r: &Report) -> String {
                 100.0 * c.place_rate.unwrap_or(0.0)
             );
         }
+    }
+    if let Some(g) = &r.gaze_error_deg {
+        s += &format!(
+            "\nGaze error (the fixation's ray against the line to the intended object's centre, {} trials): median {:.2} deg, 95th percentile {:.2} deg.\n",
+            g.n, g.median, g.p95
+        );
     }
     s += "\n## Failures\n\n";
     if r.failures.is_empty() {
