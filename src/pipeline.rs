@@ -320,24 +320,88 @@ fn arr(p: &Point3<f64>) -> [f64; 3] {
 /// standard deviation, standing over a centimetre above the table, the cloud's median
 /// height) is taken: a ray that passes just over one object and meets another behind it
 /// looks at the one behind (a gaze at a screwdriver behind an apple met the apple, 5 mm
-/// under the ray, when the wide cone came first). Otherwise the first surface within two
+/// under the ray, when the wide cone came first). So is an object the ray goes into
+/// (`enter_objects`; [`enter_height_field`]): through a side the camera above does not
+/// see, as a ray through a duck's middle enters its flank under the head; the one entered
+/// first, by more than 1.5 cm, of the two. Otherwise the first surface within two
 /// standard deviations (a ray just over a round object's top meets the table behind it);
 /// where the camera sees nothing there either (a thin shaft without depth, the stereo
 /// shadow beside an object, a miss by a hair), within three times that.
-fn gaze_hit(ray: &GazeRay, cloud: &[Point3<f64>]) -> Option<(Point3<f64>, f64)> {
+fn gaze_hit(
+    ray: &GazeRay,
+    cloud: &[Point3<f64>],
+    enter_objects: bool,
+) -> Option<(Point3<f64>, f64)> {
+    let mut z: Vec<f64> = cloud.iter().map(|p| p.z).collect();
+    if z.is_empty() {
+        return None;
+    }
+    let mid = z.len() / 2;
+    let table = *z.select_nth_unstable_by(mid, f64::total_cmp).1;
     let tight = (0.5 * ray.sigma_rad).max(0.15f64.to_radians());
-    if let Some((p, t)) = intersect_cloud(&ray.origin, &ray.direction, tight, cloud) {
-        let mut z: Vec<f64> = cloud.iter().map(|p| p.z).collect();
-        let mid = z.len() / 2;
-        let table = *z.select_nth_unstable_by(mid, f64::total_cmp).1;
-        if p.z > table + 0.01 {
-            return Some((p, t));
-        }
+    let met = intersect_cloud(&ray.origin, &ray.direction, tight, cloud)
+        .filter(|(p, _)| p.z > table + OBJECT_HEIGHT_M);
+    let entered = enter_objects
+        .then(|| enter_height_field(ray, cloud, table, OBJECT_HEIGHT_M))
+        .flatten();
+    match (met, entered) {
+        (Some(m), Some(e)) => return Some(if e.1 < m.1 - 0.015 { e } else { m }),
+        (Some(hit), None) | (None, Some(hit)) => return Some(hit),
+        (None, None) => {}
     }
     let cone = (2.0 * ray.sigma_rad).max(0.3f64.to_radians());
     [cone, 3.0 * cone]
         .into_iter()
         .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, cloud))
+}
+
+/// How far above the table (the cloud's median height) a point is taken as an object's.
+const OBJECT_HEIGHT_M: f64 = 0.01;
+
+/// How near (horizontally) a point of the cloud must be to the ray for the ray to be
+/// under it. The overview's cloud (every fourth pixel, `cloud_stride`) has a point every
+/// 4.6-4.9 mm on a table 0.7 m below the camera, so every place is within 3.5 mm of one.
+const HEIGHT_FIELD_RADIUS_M: f64 = 0.004;
+
+/// Where a gaze ray first passes under the surface of an object (the cloud's points more
+/// than `object_m` above `table_z`), the cloud taken as a height field (what a camera
+/// above sees, the space under each seen point solid, as it is under a tabletop object's
+/// top). The ray is under such a point where, above the table, it passes within
+/// [`HEIGHT_FIELD_RADIUS_M`] of it horizontally and not above it; it has entered the
+/// object at the first of two such places that are one after the other along the ray (a
+/// lone stray point is not an object). Returns the ray's point there and its distance
+/// along the ray; `None` for a ray that stays above every object until it meets the
+/// table, or looks straight down (the cones do those).
+fn enter_height_field(
+    ray: &GazeRay,
+    cloud: &[Point3<f64>],
+    table_z: f64,
+    object_m: f64,
+) -> Option<(Point3<f64>, f64)> {
+    let d = ray.direction.into_inner();
+    let h2 = d.x * d.x + d.y * d.y;
+    if h2 < 1e-6 {
+        return None;
+    }
+    let mut ts: Vec<f64> = cloud
+        .iter()
+        .filter(|p| p.z > table_z + object_m)
+        .filter_map(|p| {
+            let w = p - ray.origin;
+            // Where the ray, seen from above, passes nearest the point.
+            let t = (w.x * d.x + w.y * d.y) / h2;
+            let q = ray.origin + d * t;
+            let off = (p.x - q.x).hypot(p.y - q.y);
+            // Past the table the ray is under everything: only its way down counts.
+            let under = (table_z..=p.z).contains(&q.z);
+            (t > 0.05 && off <= HEIGHT_FIELD_RADIUS_M && under).then_some(t)
+        })
+        .collect();
+    ts.sort_by(f64::total_cmp);
+    // Along the ray, the length over which its track crosses one point's disc.
+    let disc = 2.0 * HEIGHT_FIELD_RADIUS_M / h2.sqrt();
+    let t = ts.windows(2).find(|w| w[1] - w[0] <= disc)?[0];
+    Some((ray.origin + d * t, t))
 }
 
 /// A camera at `centre` looking straight down (optical z along base -z), its image x
@@ -583,7 +647,7 @@ impl<'m> Pipeline<'m> {
         log.gaze_direction_base = Some(ray.direction.into_inner().into());
         log.gaze_sigma_deg = Some(ray.sigma_rad.to_degrees());
         let g = Instant::now();
-        let (point, dist) = gaze_hit(&ray, &cloud).ok_or(PipelineError::GazeOffScene)?;
+        let (point, dist) = gaze_hit(&ray, &cloud, true).ok_or(PipelineError::GazeOffScene)?;
         let intersect_ms = g.elapsed().as_secs_f64() * 1e3;
         log.gaze_point_base = Some(arr(&point));
         observer.gaze_point(&ray, &point);
@@ -831,7 +895,9 @@ impl<'m> Pipeline<'m> {
         log.eye_frames = fix.eye_frames;
         log.fixation_s = fix.fixation_s;
         let (ray, ..) = fixed?;
-        let hit = gaze_hit(&ray, &held.overview);
+        // The overview is from before the pick, the held object in it where it stood: no
+        // height field, so that a ray through that place is not taken into the object.
+        let hit = gaze_hit(&ray, &held.overview, false);
         let table = held.table_z_base;
         // What the ray meets first: a surface standing off the table there (the median
         // height of the overview within 1.5 cm of the hit: a grazing ray's hit on a noisy
@@ -914,3 +980,111 @@ pub const TIP_CLEARANCE_M: f64 = 0.0012;
 pub const PLACE_FREE_HEIGHT_M: f64 = 0.01;
 /// The held object is let go this far above where it was taken from the table.
 pub const PLACE_RELEASE_HEIGHT_M: f64 = 0.004;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A table at z = 0 seen from above every 4.4 mm over x 0.3-0.7 m, y +-0.2 m, with a
+    /// 6 cm cube standing on it at x 0.47-0.53, y +-0.03: only its top is in the cloud
+    /// (a camera above sees no sides), and the table under it is hidden.
+    fn table_with_cube() -> Vec<Point3<f64>> {
+        let step = 0.0044;
+        let mut cloud = Vec::new();
+        for i in 0..=(0.4 / step) as usize {
+            for j in 0..=(0.4 / step) as usize {
+                let (x, y) = (0.3 + i as f64 * step, -0.2 + j as f64 * step);
+                let on_cube = (0.47..=0.53).contains(&x) && (-0.03..=0.03).contains(&y);
+                cloud.push(Point3::new(x, y, if on_cube { 0.06 } else { 0.0 }));
+            }
+        }
+        cloud
+    }
+
+    fn ray_at(target: Point3<f64>) -> GazeRay {
+        let origin = Point3::new(1.15, 0.0, 0.45);
+        GazeRay {
+            origin,
+            direction: Unit::new_normalize(target - origin),
+            sigma_rad: 0.2f64.to_radians(),
+            eyes: 2,
+        }
+    }
+
+    #[test]
+    fn a_ray_into_an_objects_unseen_side_meets_the_object() {
+        let cloud = table_with_cube();
+        // Aimed at the cube's middle, the ray goes in through the side facing the user,
+        // 11 mm under the top's edge: no point of the top is within the tight cone or the
+        // one of two standard deviations, which finds the table behind the cube.
+        let ray = ray_at(Point3::new(0.5, 0.0, 0.03));
+        let (p, t) = gaze_hit(&ray, &cloud, true).expect("a hit");
+        assert!(
+            (0.465..=0.535).contains(&p.x) && p.y.abs() <= 0.035,
+            "the hit {p} is not on the cube"
+        );
+        assert!((0.0..=0.061).contains(&p.z), "{p}");
+        assert!(((ray.origin + ray.direction.into_inner() * t) - p).norm() < 1e-9);
+        // Without the height field (as for a place) the table behind it.
+        let (table, _) = gaze_hit(&ray, &cloud, false).expect("a hit");
+        assert!(table.z < 0.005 && table.x < 0.47, "{table}");
+        let (behind, _) = intersect_cloud(&ray.origin, &ray.direction, 2.0 * ray.sigma_rad, &cloud)
+            .expect("table");
+        assert!(behind.z < 0.005 && behind.x < 0.47, "{behind}");
+    }
+
+    #[test]
+    fn a_ray_over_beside_or_before_an_object_meets_the_table() {
+        let cloud = table_with_cube();
+        for target in [
+            // Over the cube's top by 2 cm or more, down to the table behind.
+            Point3::new(0.32, 0.0, 0.0),
+            // Beside the cube, 1.9 cm clear of its side.
+            Point3::new(0.45, 0.055, 0.0),
+            // In front of it: carried on under the table, the ray would pass under the
+            // cube's top.
+            Point3::new(0.6, 0.0, 0.0),
+        ] {
+            let ray = ray_at(target);
+            assert_eq!(
+                enter_height_field(&ray, &cloud, 0.0, 0.01),
+                None,
+                "{target}"
+            );
+            let (p, _) = gaze_hit(&ray, &cloud, true).expect("a hit");
+            assert!((p - target).norm() < 0.01, "{p} for {target}");
+        }
+    }
+
+    #[test]
+    fn a_lone_stray_point_is_not_an_object() {
+        let mut cloud: Vec<Point3<f64>> = table_with_cube()
+            .into_iter()
+            .filter(|p| p.z == 0.0)
+            .collect();
+        // Over the ray's way down to the table at x 0.45 m, 3 cm above it.
+        let ray = ray_at(Point3::new(0.45, 0.0, 0.0));
+        cloud.push(Point3::new(0.5, 0.0, 0.06));
+        assert_eq!(enter_height_field(&ray, &cloud, 0.0, 0.01), None);
+        // Two side by side are the top of something.
+        cloud.push(Point3::new(0.5, 0.003, 0.06));
+        let (p, _) = enter_height_field(&ray, &cloud, 0.0, 0.01).expect("entered");
+        assert!((p.x - 0.5).abs() < 0.005 && p.z < 0.06, "{p}");
+    }
+
+    #[test]
+    fn the_height_field_needs_a_ray_that_moves_across_it() {
+        let cloud = table_with_cube();
+        let ray = GazeRay {
+            origin: Point3::new(0.5, 0.0, 0.5),
+            direction: -Vector3::z_axis(),
+            sigma_rad: 0.01,
+            eyes: 2,
+        };
+        assert_eq!(enter_height_field(&ray, &cloud, 0.0, 0.01), None);
+        // The cones still meet the cube's top.
+        let (p, _) = gaze_hit(&ray, &cloud, true).expect("a hit");
+        assert!((p.z - 0.06).abs() < 1e-9, "{p}");
+        assert_eq!(gaze_hit(&ray, &[], true), None);
+    }
+}
