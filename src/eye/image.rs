@@ -17,21 +17,35 @@ pub enum ImageError {
     Read { path: String, message: String },
     #[error("image is {width}x{height}; the tracker needs 32x32 to 4096x4096 pixels")]
     Size { width: usize, height: usize },
+    #[error("pixel ({x}, {y}) is {value}; a grey image's pixels must be finite numbers")]
+    NotFinite { x: usize, y: usize, value: f32 },
 }
 
 impl Gray {
+    /// An image of `width` x `height` pixels (row-major): the size must suit the tracker
+    /// and every pixel be finite (a NaN would pass every comparison the filters make).
     pub fn new(width: usize, height: usize, data: Vec<f32>) -> Result<Self, ImageError> {
-        if !(32..=4096).contains(&width)
-            || !(32..=4096).contains(&height)
-            || data.len() != width * height
-        {
-            return Err(ImageError::Size { width, height });
+        Self::check_size(width, height, data.len())?;
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            return Err(ImageError::NotFinite {
+                x: i % width,
+                y: i / width,
+                value: data[i],
+            });
         }
         Ok(Gray {
             width,
             height,
             data,
         })
+    }
+
+    fn check_size(width: usize, height: usize, len: usize) -> Result<(), ImageError> {
+        if !(32..=4096).contains(&width) || !(32..=4096).contains(&height) || len != width * height
+        {
+            return Err(ImageError::Size { width, height });
+        }
+        Ok(())
     }
 
     /// A black image of any size (the filters' buffers; no size check).
@@ -44,11 +58,12 @@ impl Gray {
     }
 
     pub fn from_u8(width: usize, height: usize, px: &[u8]) -> Result<Self, ImageError> {
-        Self::new(
+        Self::check_size(width, height, px.len())?;
+        Ok(Gray {
             width,
             height,
-            px.iter().map(|&v| v as f32 / 255.0).collect(),
-        )
+            data: px.iter().map(|&v| v as f32 / 255.0).collect(),
+        })
     }
 
     /// Reads a PNG or JPEG (grey or colour, 8 or 16 bit) as grey.
@@ -494,6 +509,26 @@ mod tests {
     fn noise(w: usize, h: usize, seed: u64) -> Gray {
         let mut rng = Rng::new(seed);
         Gray::new(w, h, (0..w * h).map(|_| rng.f64() as f32).collect()).expect("size")
+    }
+
+    #[test]
+    fn an_image_of_a_wrong_size_or_with_a_pixel_not_a_number_is_refused() {
+        for (w, h, len) in [(31, 40, 31 * 40), (40, 40, 40 * 39), (5000, 32, 5000 * 32)] {
+            let e = Gray::new(w, h, vec![0.5; len]).unwrap_err();
+            assert!(matches!(e, ImageError::Size { .. }), "{e}");
+            assert!(Gray::from_u8(w, h, &vec![0; len]).is_err());
+        }
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let mut px = vec![0.5; 40 * 36];
+            px[3 * 40 + 7] = bad;
+            let e = Gray::new(40, 36, px).unwrap_err();
+            assert!(
+                e.to_string().starts_with("pixel (7, 3) is") && e.to_string().contains("finite"),
+                "{e}"
+            );
+        }
+        let g = Gray::from_u8(40, 36, &vec![255; 40 * 36]).expect("a valid image");
+        assert!(g.data.iter().all(|&v| v == 1.0));
     }
 
     #[test]
