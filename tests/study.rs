@@ -143,10 +143,20 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
         let stages = l.image_acquisition + l.preprocessing + l.gaze_estimation + l.grasp_detection;
         assert!((l.total - stages).abs() < 1e-9, "trial {}: {l:?}", r.trial);
     }
+    // The report's figure is the median over the decisions of each one's total with its
+    // simulation, not a sum of two medians.
+    let mut with: Vec<f64> = rows
+        .iter()
+        .map(|r| &r.latency_ms)
+        .filter(|l| l.total > 0.0)
+        .map(|l| l.total + l.sensor_simulation)
+        .collect();
+    with.sort_by(f64::total_cmp);
+    let l = &report.latency_ms;
     assert!(
-        report.latency_ms.total_with_sensor_simulation > report.latency_ms.total,
-        "{:?}",
-        report.latency_ms
+        (l.total_with_sensor_simulation - with[with.len() / 2]).abs() < 1e-9
+            && l.total_with_sensor_simulation > l.total,
+        "{l:?} against {with:?}"
     );
 
     // Two shards of one object's trials, merged, equal the unsharded trials.
