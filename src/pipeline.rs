@@ -322,8 +322,9 @@ fn arr(p: &Point3<f64>) -> [f64; 3] {
 /// looks at the one behind (a gaze at a screwdriver behind an apple met the apple, 5 mm
 /// under the ray, when the wide cone came first). So is an object the ray goes into
 /// (`enter_objects`; [`enter_height_field`]): through a side the camera above does not
-/// see, as a ray through a duck's middle enters its flank under the head; the one entered
-/// first, by more than 1.5 cm, of the two. Otherwise the first surface within two
+/// see, as a ray through a duck's middle enters its flank under the head. Of a tight-cone
+/// hit and an entry, the entry when it is more than 1.5 cm nearer along the ray, else the
+/// hit. Otherwise the first surface within two
 /// standard deviations (a ray just over a round object's top meets the table behind it);
 /// where the camera sees nothing there either (a thin shaft without depth, the stereo
 /// shadow beside an object, a miss by a hair), within three times that.
@@ -360,7 +361,7 @@ const OBJECT_HEIGHT_M: f64 = 0.01;
 
 /// How near (horizontally) a point of the cloud must be to the ray for the ray to be
 /// under it. The overview's cloud (every fourth pixel, `cloud_stride`) has a point every
-/// 4.6-4.9 mm on a table 0.7 m below the camera, so every place is within 3.5 mm of one.
+/// 4.9 mm on the table 0.75 m below the camera, so every place is within 3.5 mm of one.
 const HEIGHT_FIELD_RADIUS_M: f64 = 0.004;
 
 /// Where a gaze ray first passes under the surface of an object (the cloud's points more
@@ -368,8 +369,8 @@ const HEIGHT_FIELD_RADIUS_M: f64 = 0.004;
 /// above sees, the space under each seen point solid, as it is under a tabletop object's
 /// top). The ray is under such a point where, above the table, it passes within
 /// [`HEIGHT_FIELD_RADIUS_M`] of it horizontally and not above it; it has entered the
-/// object at the first of two such places that are one after the other along the ray (a
-/// lone stray point is not an object). Returns the ray's point there and its distance
+/// object at the first of two such places within one point's disc of each other along
+/// the ray (`2 r / |d_xy|`; a lone stray point is not an object). Returns the ray's point there and its distance
 /// along the ray; `None` for a ray that stays above every object until it meets the
 /// table, or looks straight down (the cones do those).
 fn enter_height_field(

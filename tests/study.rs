@@ -151,6 +151,7 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
         .filter(|l| l.total > 0.0)
         .map(|l| l.total + l.sensor_simulation)
         .collect();
+    assert!(!with.is_empty(), "no timed decision");
     with.sort_by(f64::total_cmp);
     let l = &report.latency_ms;
     assert!(

@@ -146,7 +146,7 @@ pub struct TrialRow {
     /// `None` on success; otherwise one of the report's failure kinds.
     pub failure: Option<String>,
     pub failure_detail: Option<String>,
-    /// Distance from the gaze point to the intended object's surface centre.
+    /// Distance from the gaze point to the intended object's centre (its box's).
     pub gaze_point_error_m: Option<f64>,
     /// Angle between the fixation's gaze ray and the line from its origin to the intended
     /// object's centre (degrees): the ray's error on the trial, the user's own fixation

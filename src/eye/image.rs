@@ -6,7 +6,7 @@ use std::path::Path;
 pub struct Gray {
     pub width: usize,
     pub height: usize,
-    /// Row-major, in [0, 1].
+    /// Row-major, finite (in [0, 1] from `from_u8` and `load`).
     pub data: Vec<f32>,
 }
 
