@@ -324,10 +324,10 @@ fn arr(p: &Point3<f64>) -> [f64; 3] {
 /// (`enter_objects`; [`enter_height_field`]): through a side the camera above does not
 /// see, as a ray through a duck's middle enters its flank under the head. Of a tight-cone
 /// hit and an entry, the entry when it is more than 1.5 cm nearer along the ray, else the
-/// hit. Otherwise the first surface within two
-/// standard deviations (a ray just over a round object's top meets the table behind it);
-/// where the camera sees nothing there either (a thin shaft without depth, the stereo
-/// shadow beside an object, a miss by a hair), within three times that.
+/// hit. Otherwise the first surface within two standard deviations (a ray just over a
+/// round object's top meets the table behind it); where the camera sees nothing there
+/// either (a thin shaft without depth, the stereo shadow beside an object, a miss by a
+/// hair), within three times that.
 fn gaze_hit(
     ray: &GazeRay,
     cloud: &[Point3<f64>],
@@ -356,8 +356,9 @@ fn gaze_hit(
         .find_map(|c| intersect_cloud(&ray.origin, &ray.direction, c, cloud))
 }
 
-/// How far above the table (the cloud's median height) a point is taken as an object's.
-const OBJECT_HEIGHT_M: f64 = 0.01;
+/// How far above the table (the cloud's median height) a point is taken as an object's;
+/// a place spot whose surface stands higher is not free.
+pub const OBJECT_HEIGHT_M: f64 = 0.01;
 
 /// How near (horizontally) a point of the cloud must be to the ray for the ray to be
 /// under it. The overview's cloud (every fourth pixel, `cloud_stride`) has a point every
@@ -370,9 +371,9 @@ const HEIGHT_FIELD_RADIUS_M: f64 = 0.004;
 /// top). The ray is under such a point where, above the table, it passes within
 /// [`HEIGHT_FIELD_RADIUS_M`] of it horizontally and not above it; it has entered the
 /// object at the first of two such places within one point's disc of each other along
-/// the ray (`2 r / |d_xy|`; a lone stray point is not an object). Returns the ray's point there and its distance
-/// along the ray; `None` for a ray that stays above every object until it meets the
-/// table, or looks straight down (the cones do those).
+/// the ray (`2 r / |d_xy|`; a lone stray point is not an object). Returns the ray's point
+/// there and its distance along the ray; `None` for a ray that stays above every object
+/// until it meets the table, or looks straight down (the cones do those).
 fn enter_height_field(
     ray: &GazeRay,
     cloud: &[Point3<f64>],
@@ -913,7 +914,7 @@ impl<'m> Pipeline<'m> {
                 .collect();
             near.sort_by(f64::total_cmp);
             let height = near.get(near.len() / 2).copied().unwrap_or(p.z - table);
-            if height > PLACE_FREE_HEIGHT_M {
+            if height > OBJECT_HEIGHT_M {
                 log.place_point_base = Some(arr(&p));
                 return Err(PipelineError::PlaceNotFree { height_m: height });
             }
@@ -977,8 +978,6 @@ pub struct PlaceLog {
 /// trials).
 pub const TIP_CLEARANCE_M: f64 = 0.0012;
 
-/// A place spot whose surface stands more than this above the table is not free.
-pub const PLACE_FREE_HEIGHT_M: f64 = 0.01;
 /// The held object is let go this far above where it was taken from the table.
 pub const PLACE_RELEASE_HEIGHT_M: f64 = 0.004;
 
