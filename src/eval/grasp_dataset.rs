@@ -86,6 +86,9 @@ pub struct Confirmation {
 
 /// Opening beyond the object's chord when the fingers come down.
 const OPENING_MARGIN_M: f64 = 0.02;
+/// The least room left, both sides together, between the fully open fingers and the
+/// object as they come down past it: a chord up to 7.5 cm is a grasp for the 8 cm jaw.
+const DESCENT_CLEARANCE_M: f64 = 0.005;
 /// Finger size across the closing line (the jaw edge of the rectangle).
 const FINGER_WIDTH_M: f64 = 0.02;
 const FINGER_THICKNESS_M: f64 = 0.012;
@@ -167,6 +170,40 @@ fn top_at(
         .map(|t| hi + 0.05 - t as f64)
 }
 
+/// The height among `heights` where the jaws closing along `d` on the line through
+/// `line` first touch the object: where its chord is widest, by more than half a
+/// millimetre over the middle height's (a sphere is touched at its equator, a box
+/// anywhere).
+fn contact_height(
+    shape: &SharedShape,
+    pose: &rapier3d::math::Pose,
+    line: &Vector3<f64>,
+    d: &Vector3<f64>,
+    heights: &[f64],
+) -> f64 {
+    let mid = heights[heights.len() / 2];
+    let chord_at = |z: f64| {
+        let base = Vector3::new(line.x, line.y, z);
+        let r1 = Ray::new(vec_to_rapier(&(base - d * 0.3)), vec_to_rapier(d));
+        let r2 = Ray::new(vec_to_rapier(&(base + d * 0.3)), vec_to_rapier(&-d));
+        match (
+            shape.cast_ray(pose, &r1, 0.6, true),
+            shape.cast_ray(pose, &r2, 0.6, true),
+        ) {
+            (Some(t1), Some(t2)) => 0.6 - t1 as f64 - t2 as f64,
+            _ => f64::NEG_INFINITY,
+        }
+    };
+    let mut best = (mid, chord_at(mid));
+    for &z in heights {
+        let c = chord_at(z);
+        if c > best.1 + 5e-4 {
+            best = (z, c);
+        }
+    }
+    best.0
+}
+
 /// Geometric grasp labels of object `i`, projected into the camera.
 fn label_object(
     world: &SimWorld,
@@ -232,9 +269,11 @@ fn label_object(
             let chord = far - near;
             let mid = line + d * (0.5 * (near + far));
             let opening = (chord + OPENING_MARGIN_M).min(PANDA_MAX_WIDTH_M);
-            let mut ok = chord <= PANDA_MAX_WIDTH_M - 0.01;
-            // Antipodal contacts on the centre line at mid-pad height.
-            let zc = heights[heights.len() / 2];
+            let mut ok = chord <= PANDA_MAX_WIDTH_M - DESCENT_CLEARANCE_M;
+            // Antipodal contacts on the centre line where the closing jaws touch: the
+            // pads' height at which the object is widest (mid-pad where it is as wide
+            // everywhere, as a box is).
+            let zc = contact_height(&shape, &pose, &line, &d, &heights);
             let base = Vector3::new(mid.x, mid.y, zc);
             for dir in [d, -d] {
                 let ray = Ray::new(vec_to_rapier(&(base - dir * 0.3)), vec_to_rapier(&dir));
