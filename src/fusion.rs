@@ -40,11 +40,18 @@ pub struct FusionConfig {
     /// across the gazed surface's narrow axis near the grasp centre, from depth and colour.
     /// 0 always takes the network's angle.
     pub min_angle_confidence: f32,
+    /// Where the network's angle lies within this of the gazed surface's narrow axis near
+    /// the grasp (degrees), the grasp closes along the shape's line and opens to its chord,
+    /// as where the network has no angle: the network chose the grasp and its direction,
+    /// the depth places the fingers (a hexagonal handle held 5-10 degrees off its axis
+    /// slipped). A negative value keeps the network's angle.
+    pub refine_angle_deg: f64,
     /// Radius (pixels) of the surface patch whose shape gives that angle, and the opening
     /// it asks for.
     pub shape_radius_px: f64,
     /// Clearance added on each side to the surface's extent across the closing direction
-    /// when the opening comes from the shape (metres).
+    /// when the opening comes from the shape, and the least room the network's opening
+    /// must leave there (metres).
     pub shape_clearance_m: f64,
     /// The gripper's largest opening (metres): a shape opening is capped there.
     pub max_opening_m: f64,
@@ -64,6 +71,7 @@ impl Default for FusionConfig {
             min_sigma_px: 4.0,
             decode: DecodeConfig::default(),
             min_angle_confidence: 0.3,
+            refine_angle_deg: 20.0,
             shape_radius_px: 90.0,
             shape_clearance_m: 0.01,
             max_opening_m: 0.08,
@@ -331,6 +339,9 @@ pub enum AngleSource {
     Model,
     /// The gazed surface's shape (the network's angle was below `min_angle_confidence`).
     Shape,
+    /// The network's angle was within `refine_angle_deg` of the gazed surface's narrow
+    /// axis, and the grasp closes along the shape's line there, as a `Shape` grasp does.
+    Refined,
 }
 
 /// The chosen grasp, in image pixels, and why it won.
@@ -550,7 +561,9 @@ pub fn narrow_axis(
 /// The best grasp of a crop's maps on the gazed surface: arg max of smoothed quality times
 /// attention over the region's pixels. Where the angle comes from the shape, the opening
 /// spans the pixels `silhouette` says are not table along the closing line (asked only
-/// there, so the whole view is never classified).
+/// there, so the whole view is never classified); where it comes from the network, the
+/// network's opening is widened where the open fingers would come down on those pixels
+/// ([`clear_opening`]).
 pub fn choose(
     maps: &MapSet,
     spec: &CropSpec,
@@ -602,34 +615,22 @@ pub fn choose(
         angle_confidence: confidence,
         angle_source: AngleSource::Model,
     };
-    if confidence < cfg.min_angle_confidence {
-        let axis = narrow_axis(
-            region,
-            view.width,
-            view.height,
-            rect.x,
-            rect.y,
-            cfg.shape_radius_px,
-        );
+    let px_per_m = px_per_m_at(view, region, rect.x, rect.y);
+    let axis = narrow_axis(
+        region,
+        view.width,
+        view.height,
+        rect.x,
+        rect.y,
+        cfg.shape_radius_px,
+    );
+    let uncertain = confidence < cfg.min_angle_confidence;
+    let near_axis = axis.is_some_and(|(a, _)| {
+        crate::grasp::rect::angle_between_lines(a, rect.angle_rad)
+            <= cfg.refine_angle_deg.to_radians()
+    });
+    if uncertain || near_axis {
         if let Some((axis, _)) = axis {
-            // Metres to pixels at the surface's depth under the grasp.
-            let (ui, vi) = (rect.x.round() as usize, rect.y.round() as usize);
-            let d = view.depth_m[vi.min(view.height - 1) * view.width + ui.min(view.width - 1)];
-            let px_per_m = if d > 0.0 && d.is_finite() {
-                view.intrinsics.fx / d as f64
-            } else {
-                // No depth under the centre (a hole): the median valid depth of the gazed
-                // surface, or 0.4 m (the hand camera's working distance) if it has none.
-                let surface = crate::grasp::crop::median(
-                    view.depth_m
-                        .iter()
-                        .zip(region)
-                        .filter(|&(d, &on)| on && *d > 0.0 && d.is_finite())
-                        .map(|(&d, _)| d)
-                        .collect(),
-                );
-                view.intrinsics.fx / if surface > 0.0 { surface as f64 } else { 0.4 }
-            };
             let max_px = cfg.max_opening_m * px_per_m;
             let line = closing_line(
                 silhouette,
@@ -658,11 +659,93 @@ pub fn choose(
                     opening.max(chord),
                     opening * cfg.decode.jaw_ratio,
                 );
-                choice.angle_source = AngleSource::Shape;
+                choice.angle_source = if uncertain {
+                    AngleSource::Shape
+                } else {
+                    AngleSource::Refined
+                };
             }
         }
     }
+    if choice.angle_source == AngleSource::Model {
+        // The gripper opens no wider than its stroke, whatever the network asks.
+        let max_px = cfg.max_opening_m * px_per_m;
+        if rect.width_px > max_px {
+            let jaw = max_px * cfg.decode.jaw_ratio;
+            choice.rect = GraspRect::new(rect.x, rect.y, rect.angle_rad, max_px, jaw);
+        }
+        let dims = (view.width, view.height);
+        if let Some(r) = clear_opening(&choice.rect, silhouette, dims, px_per_m, cfg) {
+            choice.rect = r;
+        }
+    }
     Ok(choice)
+}
+
+/// Metres to pixels at the surface's depth under `(x, y)`; where that is a hole, at the
+/// gazed surface's median valid depth, or 0.4 m (the hand camera's working distance) if it
+/// has none.
+fn px_per_m_at(view: &RgbdView, region: &[bool], x: f64, y: f64) -> f64 {
+    let (ui, vi) = (x.round().max(0.0) as usize, y.round().max(0.0) as usize);
+    let d = view.depth_m[vi.min(view.height - 1) * view.width + ui.min(view.width - 1)];
+    if d > 0.0 && d.is_finite() {
+        return view.intrinsics.fx / d as f64;
+    }
+    let surface = crate::grasp::crop::median(
+        view.depth_m
+            .iter()
+            .zip(region)
+            .filter(|&(d, &on)| on && *d > 0.0 && d.is_finite())
+            .map(|(&d, _)| d)
+            .collect(),
+    );
+    view.intrinsics.fx / if surface > 0.0 { surface as f64 } else { 0.4 }
+}
+
+/// The network's grasp `rect` (its opening within the stroke) with its opening widened where the open fingers would come
+/// down on the object: where what the pads meet of `silhouette` along the closing line
+/// ([`strip_span`]) reaches closer to either finger than `shape_clearance_m`. Widened
+/// about the same centre while the stroke allows, else centred on what the pads meet, as a
+/// shape grasp is. `None` (keep the network's) where the fingers clear already, where the
+/// centre is off the silhouette, or where the object is wider along the line than the
+/// stroke less 2.5 mm a side (a network's opening there is no better or worse).
+pub fn clear_opening(
+    rect: &GraspRect,
+    silhouette: &dyn Fn(usize) -> bool,
+    (width, height): (usize, usize),
+    px_per_m: f64,
+    cfg: &FusionConfig,
+) -> Option<GraspRect> {
+    let max_px = cfg.max_opening_m * px_per_m;
+    let (centre, angle) = ((rect.x, rect.y), rect.angle_rad);
+    let chord = span_along(silhouette, width, height, centre, angle, max_px, 3.0)?;
+    let half_px = cfg.pad_half_width_m * px_per_m;
+    let dims = (width, height);
+    let (lo, hi) = strip_span(silhouette, dims, centre, angle, chord, max_px, half_px, 3.0);
+    let clear_px = cfg.shape_clearance_m * px_per_m;
+    // The outermost pixels' centres: the object reaches half a pixel beyond them.
+    let need = 2.0 * ((-lo).max(hi) + 0.5 + clear_px);
+    if need <= rect.width_px {
+        return None;
+    }
+    let jaw = cfg.decode.jaw_ratio;
+    if need <= max_px {
+        return Some(GraspRect::new(rect.x, rect.y, angle, need, need * jaw));
+    }
+    let chord = hi - lo + 1.0;
+    if chord > max_px - 2.0 * FIT_MARGIN_M * px_per_m {
+        return None;
+    }
+    let mid = 0.5 * (lo + hi);
+    let (s, c) = angle.sin_cos();
+    let opening = (chord + 2.0 * clear_px).min(max_px);
+    Some(GraspRect::new(
+        rect.x + mid * c,
+        rect.y + mid * s,
+        angle,
+        opening,
+        opening * jaw,
+    ))
 }
 
 /// A top-down grasp in the robot base: the surface point under the grasp centre, the
@@ -911,8 +994,9 @@ mod tests {
             }
         }
         let c = choose(&m, &spec, &region, &|i| region[i], &view, &gaze, &cfg).unwrap();
-        assert_eq!(c.angle_source, AngleSource::Model);
-        // ... is kept; along x (wrong for this box, but confident) is kept too.
+        assert_eq!(c.angle_source, AngleSource::Refined);
+        // ... lies on the narrow axis, so the shape's line places the fingers; along x
+        // (wrong for this box, but confident) is kept.
         m.cos2 = vec![0.9; n * n];
         let c = choose(&m, &spec, &region, &|i| region[i], &view, &gaze, &cfg).unwrap();
         assert_eq!(c.angle_source, AngleSource::Model);
@@ -1064,6 +1148,113 @@ mod tests {
         assert!((0.058..0.064).contains(&opening), "{opening}");
         // Centred on the whole box, not on the part with depth.
         assert!((c.rect.y - k.cy).abs() < 3.0, "{} vs {}", c.rect.y, k.cy);
+    }
+
+    /// `n` x `n` maps with one 3x3 quality peak of 0.9 at the centre and the same angle
+    /// and width everywhere.
+    fn peak_maps(n: usize, cos2: f32, sin2: f32, width: f32) -> MapSet {
+        let mut m = MapSet {
+            h: n,
+            w: n,
+            quality: vec![0.0; n * n],
+            cos2: vec![cos2; n * n],
+            sin2: vec![sin2; n * n],
+            width: vec![width; n * n],
+        };
+        let c = n / 2 - 1;
+        for dy in 0..3 {
+            for dx in 0..3 {
+                m.quality[(c + dy) * n + c + dx] = 0.9;
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn a_network_opening_is_widened_to_clear_the_object() {
+        // The network closes across the 6x4 cm box's 4 cm (image v) at its own angle (not
+        // refined to the shape's line, which would open to the chord anyway).
+        let (k, depth, rgb) = scene();
+        let view = view(&k, &depth, &rgb);
+        let cfg = FusionConfig {
+            refine_angle_deg: -1.0,
+            ..FusionConfig::default()
+        };
+        let plane = support_plane(&view, cfg.plane_tolerance_m, 1).unwrap();
+        let sil = |i: usize| not_table(&view, &plane, &cfg, i);
+        let px_m = 0.45 / k.fx;
+        let n = 64;
+        let pick = |off: f64, width: f32| {
+            let gaze = GazeInImage {
+                u: k.cx,
+                v: k.cy + off,
+                sigma_px: 8.0,
+            };
+            let region = surface_region(&view, &plane, &gaze, 30.0, &cfg).unwrap();
+            let spec = CropSpec::centred(k.cx.round(), k.cy.round() + off, n);
+            let m = peak_maps(n, -1.0, 0.0, width);
+            choose(&m, &spec, &region, &sil, &view, &gaze, &cfg).unwrap()
+        };
+        let across = |c: &Choice| {
+            crate::grasp::rect::angle_between_lines(c.rect.angle_rad, std::f64::consts::FRAC_PI_2)
+        };
+        // A 2.2 cm opening would put the fingers on the box: 4 cm and 1 cm a side.
+        let c = pick(0.0, 0.2);
+        assert_eq!(c.angle_source, AngleSource::Model);
+        assert!(across(&c) < 1e-6, "{}", c.rect.angle_rad);
+        let opening = c.rect.width_px * px_m;
+        assert!((0.058..0.064).contains(&opening), "{opening}");
+        assert!((c.rect.y - k.cy).abs() < 2.0, "{} vs {}", c.rect.y, k.cy);
+        // 6.6 cm clears it: the network's opening stays.
+        let c = pick(0.0, 0.6);
+        assert!((c.rect.width_px - 90.0).abs() < 0.5, "{}", c.rect.width_px);
+        // 9.9 cm is more than the gripper opens: the stroke, which clears it.
+        let c = pick(0.0, 0.9);
+        let opening = c.rect.width_px * px_m;
+        assert!((opening - cfg.max_opening_m).abs() < 1e-6, "{opening}");
+        // 22 px off the box's centre, clearing it about that centre would take more than
+        // the 8 cm stroke: the fingers are centred on the box instead.
+        let c = pick(22.0, 0.2);
+        assert!(across(&c) < 1e-6, "{}", c.rect.angle_rad);
+        let opening = c.rect.width_px * px_m;
+        assert!((0.058..0.064).contains(&opening), "{opening}");
+        assert!((c.rect.y - k.cy).abs() < 2.0, "{} vs {}", c.rect.y, k.cy);
+    }
+
+    #[test]
+    fn a_network_angle_near_the_narrow_axis_is_refined_to_it() {
+        // The 6x4 cm box's narrow axis is image v; the network closes 12 degrees off it,
+        // then 45 degrees off it.
+        let (k, depth, rgb) = scene();
+        let view = view(&k, &depth, &rgb);
+        let cfg = FusionConfig::default();
+        let plane = support_plane(&view, cfg.plane_tolerance_m, 1).unwrap();
+        let sil = |i: usize| not_table(&view, &plane, &cfg, i);
+        let gaze = GazeInImage {
+            u: k.cx,
+            v: k.cy,
+            sigma_px: 8.0,
+        };
+        let region = surface_region(&view, &plane, &gaze, 30.0, &cfg).unwrap();
+        let n = 64;
+        let spec = CropSpec::centred(k.cx.round(), k.cy.round(), n);
+        let pick = |theta_deg: f64| {
+            let t = 2.0 * theta_deg.to_radians();
+            let m = peak_maps(n, t.cos() as f32, t.sin() as f32, 0.6);
+            choose(&m, &spec, &region, &sil, &view, &gaze, &cfg).unwrap()
+        };
+        let off_axis = |c: &Choice| {
+            crate::grasp::rect::angle_between_lines(c.rect.angle_rad, std::f64::consts::FRAC_PI_2)
+                .to_degrees()
+        };
+        let c = pick(78.0);
+        assert_eq!(c.angle_source, AngleSource::Refined);
+        assert!(off_axis(&c) < 1.0, "{}", off_axis(&c));
+        let opening = c.rect.width_px * 0.45 / k.fx;
+        assert!((0.058..0.064).contains(&opening), "{opening}");
+        let c = pick(45.0);
+        assert_eq!(c.angle_source, AngleSource::Model);
+        assert!((off_axis(&c) - 45.0).abs() < 1.0, "{}", off_axis(&c));
     }
 
     /// A mask `w` x `h` from a predicate on pixel centres.
