@@ -298,9 +298,10 @@ fn cli_rejects_bad_flags() {
     std::fs::remove_dir_all(&d).unwrap();
 }
 
-/// The shipped model scored 0.50 top-5 on these 16 scenes (and 0.63 on the image-wise
-/// validation set); an untrained one finds no grasp above threshold at all.
-const SHIPPED_TOP5_BOUND: f64 = 0.3;
+/// The shipped model scores 0.94 top-5 on these 16 scenes (and 0.98 on the image-wise
+/// validation set; the compact model, the default before, 0.50 and 0.63); an untrained
+/// one finds no grasp above threshold at all.
+const SHIPPED_TOP5_BOUND: f64 = 0.7;
 
 /// The shipped model on fresh scenes of training-category objects: a regression bound on
 /// the rectangle metric, well below the figure recorded in the README.
@@ -326,7 +327,8 @@ fn shipped_model_finds_grasps_on_fresh_scenes() {
     let dev = Device::Cpu;
     let model =
         GraspFormer::load(std::path::Path::new(gazegrasp::cli::DEFAULT_MODEL), &dev).unwrap();
-    let r = gazegrasp::grasp::evaluate::evaluate(&model, &all, 224, &dev, |_, _, _| {}).unwrap();
+    let size = model.config.crop_px.unwrap_or(224);
+    let r = gazegrasp::grasp::evaluate::evaluate(&model, &all, size, &dev, |_, _, _| {}).unwrap();
     eprintln!("shipped model on fresh scenes: {r:?}");
     assert!(r.images >= 10, "{r:?}");
     assert!(r.accuracy_top5 >= SHIPPED_TOP5_BOUND, "{r:?}");

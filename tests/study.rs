@@ -246,12 +246,15 @@ fn pick_and_place_puts_the_object_where_the_user_looks_next() {
 #[test]
 fn a_grasp_view_without_a_grasp_is_taken_again_turned() {
     // Screwdriver trial 53 of the full study (`--trials 15 --seed 1`; shard 8 of 15 of the
-    // screwdriver's trials is that one): the first grasp view's best quality on the gazed
-    // screwdriver is 0.06, below the 0.1 threshold, and the view turned a quarter turn
-    // finds one of 0.10.
+    // screwdriver's trials is that one) with the compact model (the shipped nano model
+    // finds a grasp in the first view of every trial of that study): the first grasp
+    // view's best quality on the gazed screwdriver is 0.06, below the 0.1 threshold, and
+    // the view turned a quarter turn finds one of 0.10.
     let out = tmp("second-view");
     let args = [
         "study",
+        "--model",
+        "models/graspformer-compact-rgbd.safetensors",
         "--scene",
         "scenes/paper-table1.toml",
         "--objects",
