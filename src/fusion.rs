@@ -38,7 +38,7 @@ pub struct FusionConfig {
     /// Below this length of the predicted (cos 2θ, sin 2θ) vector the network has no
     /// angle to give (it predicts the mean of conflicting labels); the grasp then closes
     /// across the gazed surface's narrow axis near the grasp centre, from depth and colour.
-    /// 0 always takes the network's angle.
+    /// 0, with a negative `refine_angle_deg`, always takes the network's angle.
     pub min_angle_confidence: f32,
     /// Where the network's angle lies within this of the gazed surface's narrow axis near
     /// the grasp (degrees), the grasp closes along the shape's line and opens to its chord,
@@ -53,7 +53,8 @@ pub struct FusionConfig {
     /// when the opening comes from the shape, and the least room the network's opening
     /// must leave there (metres).
     pub shape_clearance_m: f64,
-    /// The gripper's largest opening (metres): a shape opening is capped there.
+    /// The gripper's largest opening (metres): a shape opening and a network one are capped
+    /// there (a shape's chord wider than it is kept, and the pipeline refuses the grasp).
     pub max_opening_m: f64,
     /// Half the width of a finger pad across the closing direction (metres; the Panda's
     /// is 8 mm): a shape grasp's opening spans what the pads meet over that strip, and
@@ -335,7 +336,8 @@ pub fn attention_at(gaze: &GazeInImage, u: f64, v: f64, cfg: &FusionConfig) -> f
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AngleSource {
-    /// GraspFormer's angle and width maps.
+    /// GraspFormer's angle and width maps (the opening capped at the stroke and, where the
+    /// open fingers would come down on the object, widened: [`clear_opening`]).
     Model,
     /// The gazed surface's shape (the network's angle was below `min_angle_confidence`).
     Shape,
@@ -413,7 +415,8 @@ pub fn span_along(
     Some((walk(-1.0), walk(1.0)))
 }
 
-/// The least room a shape grasp's open fingers leave on each side of the chord (metres).
+/// The least room the open fingers of a shape grasp, or of a network grasp re-centred on
+/// the object, leave on each side of the chord (metres).
 pub const FIT_MARGIN_M: f64 = 0.0025;
 
 /// What a finger pad of half width `half_px` closing along `angle` through `centre` would

@@ -287,8 +287,9 @@ pub struct PickLog {
     /// Chosen grasp rectangle in the grasp view (x, y, angle rad, width px, jaw px).
     pub rect: Option<[f64; 5]>,
     pub quality: Option<f32>,
-    /// Whether the grasp's angle and opening came from the network or, where its angle
-    /// was uncertain, from the gazed surface's shape; and that certainty.
+    /// Whether the grasp's angle and opening came from the network, from the gazed
+    /// surface's shape (the network's angle uncertain), or from the shape's line near the
+    /// network's angle (`refined`); and the network's certainty.
     #[serde(default)]
     pub angle_source: Option<AngleSource>,
     #[serde(default)]

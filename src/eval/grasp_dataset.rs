@@ -171,9 +171,10 @@ fn top_at(
 }
 
 /// The height among `heights` where the jaws closing along `d` on the line through
-/// `line` first touch the object: where its chord is widest, by more than half a
-/// millimetre over the middle height's (a sphere is touched at its equator, a box
-/// anywhere).
+/// `line` first touch the object: where its chord on that line is widest. The middle
+/// height (the upper of two middle ones) gives way only to a chord more than half a
+/// millimetre wider than the widest before it, so a box, as wide everywhere, keeps it
+/// and a sphere is touched nearest its equator.
 fn contact_height(
     shape: &SharedShape,
     pose: &rapier3d::math::Pose,
