@@ -473,6 +473,48 @@ pub fn strip_span(
     (out_lo, out_hi)
 }
 
+/// What finger pads of half width `half_px` closing along `angle` through `centre` meet of
+/// the silhouette: [`strip_span`] of its chord there ([`span_along`], holes of up to 3 px
+/// bridged, walked up to `max_px` each way). `None` where `centre` is off the silhouette.
+fn pad_extent(
+    silhouette: &dyn Fn(usize) -> bool,
+    (width, height): (usize, usize),
+    centre: (f64, f64),
+    angle: f64,
+    max_px: f64,
+    half_px: f64,
+) -> Option<(f64, f64)> {
+    let chord = span_along(silhouette, width, height, centre, angle, max_px, 3.0)?;
+    let dims = (width, height);
+    Some(strip_span(
+        silhouette, dims, centre, angle, chord, max_px, half_px, 3.0,
+    ))
+}
+
+/// A grasp along `angle` centred on the extent `(lo, hi)` (pixels along the line from
+/// `centre`) that the pads meet, opened to it plus `shape_clearance_m` a side within the
+/// stroke (`max_px`), and never narrower than it.
+fn centred_on_extent(
+    centre: (f64, f64),
+    angle: f64,
+    (lo, hi): (f64, f64),
+    px_per_m: f64,
+    max_px: f64,
+    cfg: &FusionConfig,
+) -> GraspRect {
+    let mid = 0.5 * (lo + hi);
+    let (s, c) = angle.sin_cos();
+    let chord = hi - lo + 1.0;
+    let opening = (chord + 2.0 * cfg.shape_clearance_m * px_per_m).min(max_px);
+    GraspRect::new(
+        centre.0 + mid * c,
+        centre.1 + mid * s,
+        angle,
+        opening.max(chord),
+        opening * cfg.decode.jaw_ratio,
+    )
+}
+
 /// The closing line of a shape grasp through `centre`: the narrow `axis` where what a
 /// finger pad of half width `half_px` meets along it ([`strip_span`] of the silhouette's
 /// chord, walked up to `max_px` each way) is at most `fit_px` long; otherwise the nearest
@@ -485,13 +527,8 @@ pub fn closing_line(
     axis: f64,
     (max_px, fit_px, half_px): (f64, f64, f64),
 ) -> Option<(f64, f64, f64)> {
-    let extent = |angle: f64| {
-        let chord = span_along(silhouette, width, height, centre, angle, max_px, 3.0)?;
-        let dims = (width, height);
-        Some(strip_span(
-            silhouette, dims, centre, angle, chord, max_px, half_px, 3.0,
-        ))
-    };
+    let dims = (width, height);
+    let extent = |angle: f64| pad_extent(silhouette, dims, centre, angle, max_px, half_px);
     let fits = |(lo, hi): (f64, f64)| hi - lo + 1.0 <= fit_px;
     let first = extent(axis)?;
     if fits(first) {
@@ -619,15 +656,13 @@ pub fn choose(
         angle_source: AngleSource::Model,
     };
     let px_per_m = px_per_m_at(view, region, rect.x, rect.y);
-    let axis = narrow_axis(
-        region,
-        view.width,
-        view.height,
-        rect.x,
-        rect.y,
-        cfg.shape_radius_px,
-    );
     let uncertain = confidence < cfg.min_angle_confidence;
+    let axis = (uncertain || cfg.refine_angle_deg >= 0.0)
+        .then(|| {
+            let (w, h) = (view.width, view.height);
+            narrow_axis(region, w, h, rect.x, rect.y, cfg.shape_radius_px)
+        })
+        .flatten();
     let near_axis = axis.is_some_and(|(a, _)| {
         crate::grasp::rect::angle_between_lines(a, rect.angle_rad)
             <= cfg.refine_angle_deg.to_radians()
@@ -651,17 +686,8 @@ pub fn choose(
                 // Centre the fingers on what the pads meet of the object along the closing
                 // line (its silhouette: a rounded body is wider below its top surface), and
                 // open to that plus clearance, within the gripper's stroke.
-                let mid = 0.5 * (lo + hi);
-                let (sy, sx) = angle.sin_cos();
-                let chord = hi - lo + 1.0;
-                let opening = (chord + 2.0 * cfg.shape_clearance_m * px_per_m).min(max_px);
-                choice.rect = GraspRect::new(
-                    rect.x + mid * sx,
-                    rect.y + mid * sy,
-                    angle,
-                    opening.max(chord),
-                    opening * cfg.decode.jaw_ratio,
-                );
+                let centre = (rect.x, rect.y);
+                choice.rect = centred_on_extent(centre, angle, (lo, hi), px_per_m, max_px, cfg);
                 choice.angle_source = if uncertain {
                     AngleSource::Shape
                 } else {
@@ -671,16 +697,8 @@ pub fn choose(
         }
     }
     if choice.angle_source == AngleSource::Model {
-        // The gripper opens no wider than its stroke, whatever the network asks.
-        let max_px = cfg.max_opening_m * px_per_m;
-        if rect.width_px > max_px {
-            let jaw = max_px * cfg.decode.jaw_ratio;
-            choice.rect = GraspRect::new(rect.x, rect.y, rect.angle_rad, max_px, jaw);
-        }
         let dims = (view.width, view.height);
-        if let Some(r) = clear_opening(&choice.rect, silhouette, dims, px_per_m, cfg) {
-            choice.rect = r;
-        }
+        choice.rect = clear_opening(&rect, silhouette, dims, px_per_m, cfg);
     }
     Ok(choice)
 }
@@ -705,50 +723,45 @@ fn px_per_m_at(view: &RgbdView, region: &[bool], x: f64, y: f64) -> f64 {
     view.intrinsics.fx / if surface > 0.0 { surface as f64 } else { 0.4 }
 }
 
-/// The network's grasp `rect` (its opening within the stroke) with its opening widened where the open fingers would come
-/// down on the object: where what the pads meet of `silhouette` along the closing line
-/// ([`strip_span`]) reaches closer to either finger than `shape_clearance_m`. Widened
-/// about the same centre while the stroke allows, else centred on what the pads meet, as a
-/// shape grasp is. `None` (keep the network's) where the fingers clear already, where the
-/// centre is off the silhouette, or where the object is wider along the line than the
-/// stroke less 2.5 mm a side (a network's opening there is no better or worse).
+/// The network's grasp `rect` with its opening capped at the stroke, whatever the network
+/// asks, and widened where the open fingers would come down on the object: where what the
+/// pads meet of `silhouette` along the closing line ([`pad_extent`]) reaches closer to
+/// either finger than `shape_clearance_m`. Widened about the same centre while the stroke
+/// allows, else centred on what the pads meet, as a shape grasp is. Kept (capped) where
+/// the fingers clear already, where the centre is off the silhouette, or where the object
+/// is wider along the line than the stroke less 2.5 mm a side (a network's opening there
+/// is no better or worse).
 pub fn clear_opening(
     rect: &GraspRect,
     silhouette: &dyn Fn(usize) -> bool,
-    (width, height): (usize, usize),
+    dims: (usize, usize),
     px_per_m: f64,
     cfg: &FusionConfig,
-) -> Option<GraspRect> {
+) -> GraspRect {
     let max_px = cfg.max_opening_m * px_per_m;
     let (centre, angle) = ((rect.x, rect.y), rect.angle_rad);
-    let chord = span_along(silhouette, width, height, centre, angle, max_px, 3.0)?;
+    let jaw = cfg.decode.jaw_ratio;
+    let capped = if rect.width_px > max_px {
+        GraspRect::new(rect.x, rect.y, angle, max_px, max_px * jaw)
+    } else {
+        *rect
+    };
     let half_px = cfg.pad_half_width_m * px_per_m;
-    let dims = (width, height);
-    let (lo, hi) = strip_span(silhouette, dims, centre, angle, chord, max_px, half_px, 3.0);
+    let Some((lo, hi)) = pad_extent(silhouette, dims, centre, angle, max_px, half_px) else {
+        return capped;
+    };
     let clear_px = cfg.shape_clearance_m * px_per_m;
     // The outermost pixels' centres: the object reaches half a pixel beyond them.
     let need = 2.0 * ((-lo).max(hi) + 0.5 + clear_px);
-    if need <= rect.width_px {
-        return None;
+    if need <= capped.width_px {
+        capped
+    } else if need <= max_px {
+        GraspRect::new(rect.x, rect.y, angle, need, need * jaw)
+    } else if hi - lo + 1.0 > max_px - 2.0 * FIT_MARGIN_M * px_per_m {
+        capped
+    } else {
+        centred_on_extent(centre, angle, (lo, hi), px_per_m, max_px, cfg)
     }
-    let jaw = cfg.decode.jaw_ratio;
-    if need <= max_px {
-        return Some(GraspRect::new(rect.x, rect.y, angle, need, need * jaw));
-    }
-    let chord = hi - lo + 1.0;
-    if chord > max_px - 2.0 * FIT_MARGIN_M * px_per_m {
-        return None;
-    }
-    let mid = 0.5 * (lo + hi);
-    let (s, c) = angle.sin_cos();
-    let opening = (chord + 2.0 * clear_px).min(max_px);
-    Some(GraspRect::new(
-        rect.x + mid * c,
-        rect.y + mid * s,
-        angle,
-        opening,
-        opening * jaw,
-    ))
 }
 
 /// A top-down grasp in the robot base: the surface point under the grasp centre, the

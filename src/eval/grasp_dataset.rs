@@ -550,3 +550,29 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
     written.push(mp);
     Ok(written)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jaws_touch_a_ball_nearest_its_equator_and_a_box_at_mid_pad() {
+        // The apple: a 7.5 cm ball on the table, pads from 2.7 cm up to its top, closing
+        // along x through its centre.
+        let at = |z: f64| {
+            pose_to_rapier(&Pose::from_parts(
+                Translation3::new(0.5, 0.0, z),
+                UnitQuaternion::identity(),
+            ))
+        };
+        let heights = [0.028, 0.042, 0.057, 0.071];
+        let (line, d) = (Vector3::new(0.5, 0.0, 0.0), Vector3::x());
+        let ball = SharedShape::ball(0.0375);
+        let z = contact_height(&ball, &at(0.0375), &line, &d, &heights);
+        assert_eq!(z, 0.042);
+        // A box is as wide at every height: the middle one.
+        let cube = SharedShape::cuboid(0.02, 0.02, 0.04);
+        let z = contact_height(&cube, &at(0.04), &line, &d, &heights);
+        assert_eq!(z, heights[2]);
+    }
+}
