@@ -792,6 +792,20 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 "accuracy_top1 {:.4}  accuracy_top5 {:.4}  images {}  ({:.1} ms/image)",
                 report.accuracy_top1, report.accuracy_top5, report.images, report.ms_per_image
             );
+            // A line an object where the images name their objects (the twin's targets,
+            // Jacquard's files), not Cornell's runs of ten.
+            let named = !ds.splits.targets.is_empty()
+                || val
+                    .iter()
+                    .all(|e| e.format == crate::grasp::data::Format::Jacquard);
+            if named {
+                for (object, o) in &report.by_object {
+                    println!(
+                        "  {object:<16} top-1 {:.3}  top-5 {:.3}  images {}  skipped {}",
+                        o.accuracy_top1, o.accuracy_top5, o.images, o.skipped
+                    );
+                }
+            }
             if let Some(p) = json {
                 crate::io::write_json(&p, &report)?;
             }

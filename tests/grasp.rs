@@ -39,14 +39,21 @@ fn dataset_train_and_eval_end_to_end() {
     let trials = checked["trials"].as_u64().unwrap();
     assert!(trials >= 1, "{checked}");
     assert_eq!(checked["held"].as_u64(), Some(trials), "{checked}");
-    // Fix the splits so the test knows what is scored.
-    std::fs::write(
-        data.join("splits.json"),
-        r#"{"image_val": ["pcd0000", "pcd0002"], "object_val": ["pcd0003"]}"#,
-    )
-    .unwrap();
+    // The writer names each image's target object. Fix the splits, keeping the names, so
+    // the test knows what is scored.
+    let splits: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("splits.json")).unwrap()).unwrap();
+    let targets = splits["targets"].clone();
+    assert_eq!(targets.as_object().map(|t| t.len()), Some(6), "{splits}");
+    let fixed = serde_json::json!({
+        "image_val": ["pcd0000", "pcd0002"],
+        "object_val": ["pcd0003"],
+        "targets": targets,
+    });
+    std::fs::write(data.join("splits.json"), fixed.to_string()).unwrap();
     let ds = Dataset::open(&data).unwrap();
     assert_eq!(ds.entries.len(), 6);
+    assert_eq!(ds.entries[0].object, targets["pcd0000"].as_str().unwrap());
     let (train, val) = ds.split(Split::Object);
     assert_eq!((train.len(), val.len()), (5, 1));
     let s = ds.entries[0].load().unwrap();
@@ -127,6 +134,22 @@ fn dataset_train_and_eval_end_to_end() {
     assert_eq!(v["crop_px"].as_u64(), Some(96));
     let top1 = v["accuracy_top1"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&top1));
+    // ... and scores each target object on its own.
+    let by_object = v["by_object"].as_object().unwrap();
+    let scored: u64 = by_object
+        .values()
+        .map(|o| o["images"].as_u64().unwrap())
+        .sum();
+    assert_eq!(scored, 2, "{v}");
+    let hits: f64 = by_object
+        .values()
+        .map(|o| o["accuracy_top1"].as_f64().unwrap() * o["images"].as_f64().unwrap())
+        .sum();
+    assert!((hits / 2.0 - top1).abs() < 1e-9, "{v}");
+    for name in ["pcd0000", "pcd0002"] {
+        let object = targets[name].as_str().unwrap();
+        assert!(by_object.contains_key(object), "{object}: {v}");
+    }
     // The run's log records the steps, the config and the losses.
     let log: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("m.train.json")).unwrap()).unwrap();

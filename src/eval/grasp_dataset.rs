@@ -513,6 +513,7 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
             Format::Cornell => write_cornell(out, index, &sample, opts.pcd)?,
             Format::Jacquard => write_jacquard(out, &sample)?,
         });
+        splits.targets.insert(name.clone(), chosen[0].clone());
         if held_out {
             splits.object_val.push(name.clone());
         }

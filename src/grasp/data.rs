@@ -12,7 +12,9 @@
 //! Splits: `splits.json` in the dataset root lists the validation images of the image-wise
 //! and the object-wise split; without it, every fifth image (image-wise) and every fifth
 //! object (object-wise, objects being Jacquard's folders or Cornell's runs of ten images) is
-//! held out.
+//! held out. `splits.json` may also name each image's object (`targets`, written by the
+//! twin), which then groups the object-wise split's default and grasp-eval's `by_object`;
+//! a build from before `targets` refuses such a file (unknown field).
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -374,7 +376,9 @@ pub fn write_jacquard(dir: &Path, s: &Sample) -> Result<Vec<PathBuf>, DataError>
 #[derive(Debug, Clone, PartialEq)]
 pub struct Entry {
     pub name: String,
-    /// What the object-wise split groups by.
+    /// What the object-wise split groups by and grasp-eval scores by: the image's target
+    /// object where `splits.json` names it (the twin's writer does), else Jacquard's object
+    /// or, for Cornell, a run of ten images.
     pub object: String,
     pub format: Format,
     /// Cornell: the `pcdXXXX` stem; Jacquard: the `<name>_` stem.
@@ -441,6 +445,10 @@ impl Entry {
 pub struct Splits {
     pub image_val: Vec<String>,
     pub object_val: Vec<String>,
+    /// Each image's target object, where the writer knows it (the twin's does): the
+    /// entries' `object`, by which grasp-eval scores each object.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub targets: BTreeMap<String, String>,
 }
 
 /// Which split a command uses.
@@ -538,8 +546,14 @@ impl Dataset {
             Splits {
                 image_val,
                 object_val,
+                targets: BTreeMap::new(),
             }
         };
+        for e in &mut entries {
+            if let Some(t) = splits.targets.get(&e.name) {
+                e.object = t.clone();
+            }
+        }
         Ok(Self {
             root: root.to_path_buf(),
             entries,
@@ -621,6 +635,27 @@ mod tests {
             assert!((a - b).abs() <= 0.0005);
         }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn splits_name_the_images_objects_where_they_can() {
+        let d = std::env::temp_dir().join(format!("gazegrasp-splits-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        write_cornell(&d, 0, &sample("pcd0000"), false).unwrap();
+        write_cornell(&d, 12, &sample("pcd0012"), false).unwrap();
+        // Without `targets` (files from before it, or from another writer): Cornell's runs.
+        let plain = r#"{"image_val": ["pcd0000"], "object_val": []}"#;
+        std::fs::write(d.join("splits.json"), plain).unwrap();
+        let ds = Dataset::open(&d).unwrap();
+        let objects: Vec<&str> = ds.entries.iter().map(|e| e.object.as_str()).collect();
+        assert_eq!(objects, ["run0", "run1"]);
+        let named = r#"{"image_val": ["pcd0000"], "object_val": [],
+                        "targets": {"pcd0012": "mug"}}"#;
+        std::fs::write(d.join("splits.json"), named).unwrap();
+        let ds = Dataset::open(&d).unwrap();
+        let objects: Vec<&str> = ds.entries.iter().map(|e| e.object.as_str()).collect();
+        assert_eq!(objects, ["run0", "mug"]);
+        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]

@@ -4,6 +4,8 @@
 //! one object per image); the model's best grasp (top-1) and best five (top-5) are mapped
 //! back to the image and compared with every labelled rectangle of the image.
 
+use std::collections::BTreeMap;
+
 use candle_core::{Device, Tensor};
 use serde::Serialize;
 
@@ -22,6 +24,17 @@ pub struct EvalReport {
     pub ms_per_image: f64,
     /// The crops' side (pixels).
     pub crop_px: usize,
+    /// The same figures for each entry's `object` (the image's target, for the twin's data).
+    pub by_object: BTreeMap<String, ObjectScore>,
+}
+
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct ObjectScore {
+    pub accuracy_top1: f64,
+    pub accuracy_top5: f64,
+    pub images: usize,
+    /// Its images without a labelled grasp (not scored).
+    pub skipped: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -90,36 +103,49 @@ pub fn evaluate(
 ) -> Result<EvalReport, EvalError> {
     let cfg = DecodeConfig::default();
     let (mut top1, mut top5, mut n, mut skipped) = (0usize, 0usize, 0usize, 0usize);
+    // Per object: top-1 hits, top-5 hits, images scored, images skipped.
+    let mut per: BTreeMap<String, [usize; 4]> = BTreeMap::new();
     let mut secs = 0.0;
     for (i, e) in entries.iter().enumerate() {
         let s = e.load()?;
+        let o = per.entry(e.object.clone()).or_default();
         let Some(spec) = val_crop(&s, size, model.config.input_scale) else {
             skipped += 1;
+            o[3] += 1;
             continue;
         };
         let t = std::time::Instant::now();
         let dets = detect(model, &s, &spec, &cfg, 5, dev)?;
         secs += t.elapsed().as_secs_f64();
+        let hit1 = dets.first().is_some_and(|d| d.rect.matches_any(&s.pos));
+        let hit5 = dets.iter().any(|d| d.rect.matches_any(&s.pos));
+        o[0] += hit1 as usize;
+        o[1] += hit5 as usize;
+        o[2] += 1;
         n += 1;
-        if dets
-            .first()
-            .map(|d| d.rect.matches_any(&s.pos))
-            .unwrap_or(false)
-        {
-            top1 += 1;
-        }
-        if dets.iter().any(|d| d.rect.matches_any(&s.pos)) {
-            top5 += 1;
-        }
+        top1 += hit1 as usize;
+        top5 += hit5 as usize;
         progress(i + 1, entries.len(), top1 as f64 / n as f64);
     }
-    let frac = |k: usize| if n == 0 { 0.0 } else { k as f64 / n as f64 };
+    let frac = |k: usize, n: usize| if n == 0 { 0.0 } else { k as f64 / n as f64 };
     Ok(EvalReport {
-        accuracy_top1: frac(top1),
-        accuracy_top5: frac(top5),
+        accuracy_top1: frac(top1, n),
+        accuracy_top5: frac(top5, n),
         images: n,
         skipped,
         ms_per_image: if n == 0 { 0.0 } else { 1e3 * secs / n as f64 },
         crop_px: size,
+        by_object: per
+            .into_iter()
+            .map(|(k, [t1, t5, m, skipped])| {
+                let score = ObjectScore {
+                    accuracy_top1: frac(t1, m),
+                    accuracy_top5: frac(t5, m),
+                    images: m,
+                    skipped,
+                };
+                (k, score)
+            })
+            .collect(),
     })
 }
