@@ -2,9 +2,10 @@
 //! scenes of one to three objects are rendered by the D435i as it would see them from the
 //! Panda's hand (0.32-0.50 m above the table, tilted up to 15 degrees, any roll), and
 //! labelled from the objects' geometry: top-down parallel-jaw grasps whose closing line has
-//! antipodal contacts (both surface normals within 20 degrees of it), whose opening fits
-//! the Panda's 8 cm, and whose open fingers clear the table and the neighbours. Failed
-//! candidates become Cornell's negative rectangles.
+//! antipodal contacts (both surface normals, or at an edge the faces either side of it,
+//! within 20 degrees of it), whose opening fits the Panda's 8 cm, and whose open fingers
+//! clear the table and the neighbours. Failed candidates become Cornell's negative
+//! rectangles.
 //!
 //! The training set uses the seen and training objects only; `--set familiar` and `--set
 //! unseen` make held-out sets of those categories (every image in both validation splits).
@@ -93,6 +94,11 @@ const DESCENT_CLEARANCE_M: f64 = 0.005;
 const FINGER_WIDTH_M: f64 = 0.02;
 const FINGER_THICKNESS_M: f64 = 0.012;
 const FRICTION_CONE_DEG: f64 = 20.0;
+/// How far below and above a contact the surface is probed for an edge.
+const EDGE_PROBE_M: f64 = 0.001;
+/// The step of the search for the pads' contact height, and how much wider than the
+/// middle height's chord the widest must be to be taken instead.
+const CONTACT_SEARCH_STEP_M: f64 = 5e-4;
 
 #[derive(Serialize)]
 struct Manifest {
@@ -170,18 +176,30 @@ fn top_at(
         .map(|t| hi + 0.05 - t as f64)
 }
 
-/// The height among `heights` where the jaws closing along `d` on the line through
-/// `line` first touch the object: where its chord on that line is widest. The middle
-/// height (the upper of two middle ones) gives way only to a chord more than half a
-/// millimetre wider than the widest before it, so a box, as wide everywhere, keeps it
-/// and a sphere is touched nearest its equator.
-fn contact_height(
+/// Four heights on the pads, from their tips at `tip_z` to the object's `top`, a
+/// millimetre in from both, that lie within the object's heights `lo`-`hi`.
+fn pad_heights(tip_z: f64, top: f64, lo: f64, hi: f64) -> Vec<f64> {
+    (0..4)
+        .map(|k| tip_z + 0.001 + (top - tip_z - 0.002).max(0.0) * k as f64 / 3.0)
+        .filter(|&z| z > lo && z < hi)
+        .collect()
+}
+
+/// The heights where the jaws closing along `d` on the line through `line` first touch
+/// the object: where its chord on that line is widest, searched every half millimetre
+/// from the pads' tips at `tip_z` up to the highest of `heights`. The first is the middle
+/// of `heights` (the upper of two middle ones) where its chord is within half a
+/// millimetre of the widest, else the widest; the second is always the widest. So a box,
+/// as wide everywhere, is touched at mid-pad, a ball at its equator, and a hexagonal
+/// prism lying on a face at the edge along its side.
+fn contact_heights(
     shape: &SharedShape,
     pose: &rapier3d::math::Pose,
     line: &Vector3<f64>,
     d: &Vector3<f64>,
+    tip_z: f64,
     heights: &[f64],
-) -> f64 {
+) -> [f64; 2] {
     let mid = heights[heights.len() / 2];
     let chord_at = |z: f64| {
         let base = Vector3::new(line.x, line.y, z);
@@ -195,14 +213,78 @@ fn contact_height(
             _ => f64::NEG_INFINITY,
         }
     };
-    let mut best = (mid, chord_at(mid));
-    for &z in heights {
-        let c = chord_at(z);
-        if c > best.1 + 5e-4 {
-            best = (z, c);
-        }
+    let hi = heights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let lo = tip_z.min(hi);
+    let steps = ((hi - lo) / CONTACT_SEARCH_STEP_M).ceil().max(0.0) as usize;
+    let widest = (0..=steps)
+        .map(|k| (lo + k as f64 * CONTACT_SEARCH_STEP_M).min(hi))
+        .map(|z| (z, chord_at(z)))
+        .fold(
+            (mid, f64::NEG_INFINITY),
+            |a, b| if b.1 > a.1 { b } else { a },
+        );
+    if chord_at(mid) + CONTACT_SEARCH_STEP_M >= widest.1 {
+        [mid, widest.0]
+    } else {
+        [widest.0, widest.0]
     }
-    best.0
+}
+
+/// Where a ray along `dir` towards `base` (from 0.3 m before it) meets the surface: its
+/// distance from the ray's start and parry's outward normal there. On a convex hull parry
+/// takes the normal from its GJK search, which near an edge can be 15 degrees off the
+/// face's (a pencil's faces, tilted 30 degrees, came back tilted 14); the hits' distances
+/// are too coarse (about 0.1 mm) to take the normal from neighbouring hits instead.
+fn surface_hit(
+    shape: &SharedShape,
+    pose: &rapier3d::math::Pose,
+    base: &Vector3<f64>,
+    dir: &Vector3<f64>,
+) -> Option<(f64, Vector3<f64>)> {
+    let ray = Ray::new(vec_to_rapier(&(base - dir * 0.3)), vec_to_rapier(dir));
+    let hit = shape.cast_ray_and_get_normal(pose, &ray, 0.6, true)?;
+    let n = &hit.normal;
+    Some((
+        hit.time_of_impact as f64,
+        Vector3::new(n.x as f64, n.y as f64, n.z as f64),
+    ))
+}
+
+/// Whether a flat pad closing along `dir` at `base` meets the surface within the friction
+/// cone: the surface's normal there faces the pad, or the pad meets a convex edge (the
+/// face just below it tilts down, the one just above it up, both within a couple of
+/// millimetres of the contact) whose faces both face the pad seen from above, as at the
+/// side edges of a hexagonal pencil lying on a face.
+fn pad_contact_holds(
+    shape: &SharedShape,
+    pose: &rapier3d::math::Pose,
+    base: &Vector3<f64>,
+    dir: &Vector3<f64>,
+) -> bool {
+    let cos_cone = FRICTION_CONE_DEG.to_radians().cos();
+    let hit_at = |b: Vector3<f64>| surface_hit(shape, pose, &b, dir);
+    let Some((t, n)) = hit_at(*base) else {
+        return false;
+    };
+    if n.dot(&-dir) >= cos_cone {
+        return true;
+    }
+    // The faces either side of an edge, hit within reach of the contact itself (a probe
+    // that misses them and meets another part or the far wall is no edge).
+    let reach = EDGE_PROBE_M * 60f64.to_radians().tan();
+    let face = |(tp, np): (f64, Vector3<f64>)| {
+        let flat = Vector3::new(np.x, np.y, 0.0);
+        ((tp - t).abs() <= reach && flat.norm() > 1e-6 && flat.normalize().dot(&-dir) >= cos_cone)
+            .then_some(np)
+    };
+    let dz = Vector3::z() * EDGE_PROBE_M;
+    match (
+        hit_at(base - dz).and_then(face),
+        hit_at(base + dz).and_then(face),
+    ) {
+        (Some(below), Some(above)) => below.z <= 1e-6 && above.z >= -1e-6,
+        _ => false,
+    }
 }
 
 /// Geometric grasp labels of object `i`, projected into the camera.
@@ -257,10 +339,7 @@ fn label_object(
                 continue;
             };
             let tip_z = (table_z + 0.0025).max(top - PAD_LENGTH_M);
-            let heights: Vec<f64> = (0..4)
-                .map(|k| tip_z + 0.001 + (top - tip_z - 0.002).max(0.0) * k as f64 / 3.0)
-                .filter(|&z| z > lo && z < hi)
-                .collect();
+            let heights = pad_heights(tip_z, top, lo, hi);
             if heights.is_empty() {
                 continue;
             }
@@ -273,22 +352,16 @@ fn label_object(
             let mut ok = chord <= PANDA_MAX_WIDTH_M - DESCENT_CLEARANCE_M;
             // Antipodal contacts on the centre line where the closing jaws touch: the
             // pads' height at which the object is widest (mid-pad where it is as wide
-            // everywhere, as a box is).
-            let zc = contact_height(&shape, &pose, &line, &d, &heights);
-            let base = Vector3::new(mid.x, mid.y, zc);
-            for dir in [d, -d] {
-                let ray = Ray::new(vec_to_rapier(&(base - dir * 0.3)), vec_to_rapier(&dir));
-                match shape.cast_ray_and_get_normal(&pose, &ray, 0.6, true) {
-                    Some(hit) => {
-                        let n = Vector3::new(
-                            hit.normal.x as f64,
-                            hit.normal.y as f64,
-                            hit.normal.z as f64,
-                        );
-                        ok &= n.dot(&-dir) >= FRICTION_CONE_DEG.to_radians().cos();
-                    }
-                    None => ok = false,
-                }
+            // everywhere, as a box is), a face or an edge within the friction cone.
+            if ok {
+                ok = contact_heights(&shape, &pose, &line, &d, tip_z, &heights)
+                    .iter()
+                    .any(|&zc| {
+                        let base = Vector3::new(mid.x, mid.y, zc);
+                        [d, -d]
+                            .iter()
+                            .all(|dir| pad_contact_holds(&shape, &pose, &base, dir))
+                    });
             }
             // Open fingers clear of the neighbours.
             if ok {
@@ -556,24 +629,94 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
 mod tests {
     use super::*;
 
+    fn at(z: f64) -> rapier3d::math::Pose {
+        pose_to_rapier(&Pose::from_parts(
+            Translation3::new(0.5, 0.0, z),
+            UnitQuaternion::identity(),
+        ))
+    }
+
+    fn hull(points: &[[f64; 3]]) -> SharedShape {
+        let p: Vec<_> = points
+            .iter()
+            .map(|q| rapier3d::math::Vector::new(q[0] as f32, q[1] as f32, q[2] as f32))
+            .collect();
+        SharedShape::convex_hull(&p).expect("a hull")
+    }
+
     #[test]
     fn jaws_touch_a_ball_nearest_its_equator_and_a_box_at_mid_pad() {
         // The apple: a 7.5 cm ball on the table, pads from 2.7 cm up to its top, closing
         // along x through its centre.
-        let at = |z: f64| {
-            pose_to_rapier(&Pose::from_parts(
-                Translation3::new(0.5, 0.0, z),
-                UnitQuaternion::identity(),
-            ))
-        };
         let heights = [0.028, 0.042, 0.057, 0.071];
         let (line, d) = (Vector3::new(0.5, 0.0, 0.0), Vector3::x());
         let ball = SharedShape::ball(0.0375);
-        let z = contact_height(&ball, &at(0.0375), &line, &d, &heights);
-        assert_eq!(z, 0.042);
+        let [z, widest] = contact_heights(&ball, &at(0.0375), &line, &d, 0.027, &heights);
+        assert!((z - 0.0375).abs() <= 5e-4 && z == widest, "{z} {widest}");
         // A box is as wide at every height: the middle one.
         let cube = SharedShape::cuboid(0.02, 0.02, 0.04);
-        let z = contact_height(&cube, &at(0.04), &line, &d, &heights);
+        let [z, _] = contact_heights(&cube, &at(0.04), &line, &d, 0.027, &heights);
         assert_eq!(z, heights[2]);
+    }
+
+    #[test]
+    fn a_hexagonal_handle_lying_on_a_face_is_held_at_its_side_edges() {
+        // The screwdriver's handle (14 mm radius) and the pencil (3.5 mm): hexagons along
+        // x lying on a face, so their sides are edges at half their height. The pads come
+        // down to 2.5 mm above the table: the pencil's edges (3 mm up) are on the pads but
+        // below the lowest of the four pad heights (3.5 mm).
+        for r in [0.014_f64, 0.0035] {
+            let points: Vec<[f64; 3]> = (0..6)
+                .flat_map(|k| {
+                    let a = k as f64 * std::f64::consts::FRAC_PI_3;
+                    [-0.05, 0.05].map(|x| [x, r * a.cos(), r * a.sin()])
+                })
+                .collect();
+            let hex = hull(&points);
+            let half_flats = r * 30f64.to_radians().cos();
+            let pose = at(half_flats);
+            let (tip, top) = (0.0025, 2.0 * half_flats);
+            let heights = pad_heights(tip, top, 0.0, top);
+            let (line, d) = (Vector3::new(0.5, 0.0, 0.0), Vector3::y());
+            let [z, _] = contact_heights(&hex, &pose, &line, &d, tip, &heights);
+            assert!((z - half_flats).abs() <= 5e-4, "{r}: {z}");
+            let base = Vector3::new(0.5, 0.0, z);
+            for dir in [d, -d] {
+                assert!(pad_contact_holds(&hex, &pose, &base, &dir), "{r}");
+            }
+            // Higher up the pads would meet the upper faces, 30 degrees off the line
+            // (on the pencil parry's normal there is 14 degrees off: `surface_hit`).
+            if r > 0.01 {
+                let base = Vector3::new(0.5, 0.0, heights[heights.len() - 1]);
+                assert!(!pad_contact_holds(&hex, &pose, &base, &d), "{r}");
+            }
+            // Closing 30 degrees across the handle's axis leaves the faces' friction cone.
+            let oblique = Vector3::new(-(30f64.to_radians().sin()), 30f64.to_radians().cos(), 0.0);
+            let base = Vector3::new(0.5, 0.0, half_flats);
+            assert!(!pad_contact_holds(&hex, &pose, &base, &oblique), "{r}");
+        }
+    }
+
+    #[test]
+    fn a_waist_between_two_faces_is_no_edge_to_hold() {
+        // An hourglass: a lower part narrowing upwards to a waist 2 cm up, an upper part
+        // widening from it. A pad at the waist meets nothing: the bulges above and below
+        // it touch first, and their faces tilt the wrong ways for an edge.
+        let square = |h: f64, z: f64| [[-h, -h, z], [h, -h, z], [h, h, z], [-h, h, z]];
+        let lower = hull(&[square(0.03, 0.0), square(0.015, 0.02)].concat());
+        let upper = hull(&[square(0.015, 0.02), square(0.03, 0.04)].concat());
+        let identity = rapier3d::math::Pose::IDENTITY;
+        let hourglass = SharedShape::compound(vec![(identity, lower), (identity, upper)]);
+        let base = Vector3::new(0.5, 0.0, 0.02);
+        for dir in [Vector3::x(), -Vector3::x()] {
+            assert!(!pad_contact_holds(&hourglass, &at(0.0), &base, &dir));
+        }
+        // The same faces, the other way up, make a ridge, which an edge holds.
+        let lower = hull(&[square(0.015, 0.0), square(0.03, 0.02)].concat());
+        let upper = hull(&[square(0.03, 0.02), square(0.015, 0.04)].concat());
+        let ridge = SharedShape::compound(vec![(identity, lower), (identity, upper)]);
+        for dir in [Vector3::x(), -Vector3::x()] {
+            assert!(pad_contact_holds(&ridge, &at(0.0), &base, &dir));
+        }
     }
 }
