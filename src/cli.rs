@@ -792,8 +792,8 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 "accuracy_top1 {:.4}  accuracy_top5 {:.4}  images {}  ({:.1} ms/image)",
                 report.accuracy_top1, report.accuracy_top5, report.images, report.ms_per_image
             );
-            // A line an object where the images name their objects (the twin's targets,
-            // Jacquard's files), not Cornell's runs of ten.
+            // One line per object where the images name their objects (the twin's targets,
+            // Jacquard's files), not for Cornell's runs of ten.
             let named = !ds.splits.targets.is_empty()
                 || val
                     .iter()

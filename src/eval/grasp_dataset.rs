@@ -96,9 +96,10 @@ const FINGER_THICKNESS_M: f64 = 0.012;
 const FRICTION_CONE_DEG: f64 = 20.0;
 /// How far below and above a contact the surface is probed for an edge.
 const EDGE_PROBE_M: f64 = 0.001;
-/// The step of the search for the pads' contact height, and how much wider than the
-/// middle height's chord the widest must be to be taken instead.
+/// The step of the search for the pads' contact height.
 const CONTACT_SEARCH_STEP_M: f64 = 5e-4;
+/// How much wider than the middle height's chord the widest must be to be taken instead.
+const WIDER_THAN_MID_M: f64 = 5e-4;
 
 #[derive(Serialize)]
 struct Manifest {
@@ -176,7 +177,7 @@ fn top_at(
         .map(|t| hi + 0.05 - t as f64)
 }
 
-/// Four heights on the pads, from their tips at `tip_z` to the object's `top`, a
+/// Up to four heights on the pads, from their tips at `tip_z` to the object's `top`, a
 /// millimetre in from both, that lie within the object's heights `lo`-`hi`.
 fn pad_heights(tip_z: f64, top: f64, lo: f64, hi: f64) -> Vec<f64> {
     (0..4)
@@ -223,7 +224,7 @@ fn contact_heights(
             (mid, f64::NEG_INFINITY),
             |a, b| if b.1 > a.1 { b } else { a },
         );
-    if chord_at(mid) + CONTACT_SEARCH_STEP_M >= widest.1 {
+    if chord_at(mid) + WIDER_THAN_MID_M >= widest.1 {
         [mid, widest.0]
     } else {
         [widest.0, widest.0]
@@ -252,9 +253,11 @@ fn surface_hit(
 
 /// Whether a flat pad closing along `dir` at `base` meets the surface within the friction
 /// cone: the surface's normal there faces the pad, or the pad meets a convex edge (the
-/// face just below it tilts down, the one just above it up, both within a couple of
-/// millimetres of the contact) whose faces both face the pad seen from above, as at the
-/// side edges of a hexagonal pencil lying on a face.
+/// normal of the face a millimetre below points down, that of the face a millimetre above
+/// up, both hit within 1.7 mm of the contact along the ray) whose faces both face the pad
+/// seen from above, as at the side edges of a hexagonal pencil lying on a face. With
+/// parry's normals (`surface_hit`) the cone is in practice looser than its 20 degrees
+/// near a hull's edges.
 fn pad_contact_holds(
     shape: &SharedShape,
     pose: &rapier3d::math::Pose,
@@ -352,7 +355,8 @@ fn label_object(
             let mut ok = chord <= PANDA_MAX_WIDTH_M - DESCENT_CLEARANCE_M;
             // Antipodal contacts on the centre line where the closing jaws touch: the
             // pads' height at which the object is widest (mid-pad where it is as wide
-            // everywhere, as a box is), a face or an edge within the friction cone.
+            // everywhere, as a box is; both are tried), a face or an edge within the
+            // friction cone.
             if ok {
                 ok = contact_heights(&shape, &pose, &line, &d, tip_z, &heights)
                     .iter()
@@ -700,8 +704,8 @@ mod tests {
     #[test]
     fn a_waist_between_two_faces_is_no_edge_to_hold() {
         // An hourglass: a lower part narrowing upwards to a waist 2 cm up, an upper part
-        // widening from it. A pad at the waist meets nothing: the bulges above and below
-        // it touch first, and their faces tilt the wrong ways for an edge.
+        // widening from it. The waist is no contact for a pad: the bulges above and below
+        // it touch first, and its faces tilt the wrong ways for an edge.
         let square = |h: f64, z: f64| [[-h, -h, z], [h, -h, z], [h, h, z], [-h, h, z]];
         let lower = hull(&[square(0.03, 0.0), square(0.015, 0.02)].concat());
         let upper = hull(&[square(0.015, 0.02), square(0.03, 0.04)].concat());

@@ -13,8 +13,8 @@
 //! and the object-wise split; without it, every fifth image (image-wise) and every fifth
 //! object (object-wise, objects being Jacquard's folders or Cornell's runs of ten images) is
 //! held out. `splits.json` may also name each image's object (`targets`, written by the
-//! twin), which then groups the object-wise split's default and grasp-eval's `by_object`;
-//! a build from before `targets` refuses such a file (unknown field).
+//! twin), which then sets the entries' `object`, by which grasp-eval scores each object
+//! (`by_object`); a build from before `targets` refuses such a file (unknown field).
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -376,9 +376,10 @@ pub fn write_jacquard(dir: &Path, s: &Sample) -> Result<Vec<PathBuf>, DataError>
 #[derive(Debug, Clone, PartialEq)]
 pub struct Entry {
     pub name: String,
-    /// What the object-wise split groups by and grasp-eval scores by: the image's target
-    /// object where `splits.json` names it (the twin's writer does), else Jacquard's object
-    /// or, for Cornell, a run of ten images.
+    /// The image's object: its target where `splits.json` names it (the twin's writer
+    /// does), else Jacquard's object or, for Cornell, a run of ten images. Without a
+    /// `splits.json` the default object-wise split groups by it; grasp-eval's `by_object`
+    /// always does.
     pub object: String,
     pub format: Format,
     /// Cornell: the `pcdXXXX` stem; Jacquard: the `<name>_` stem.
