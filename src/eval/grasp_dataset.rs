@@ -18,7 +18,7 @@ use rapier3d::prelude::{Cuboid, SharedShape};
 use serde::Serialize;
 
 use super::scripted::{
-    extent, pick_with, top_down_grasp, PickCriteria, PAD_LENGTH_M, TCP_TO_TIP_M,
+    extent, pick_with, span_on_line, top_down_grasp, PickCriteria, PAD_LENGTH_M, TCP_TO_TIP_M,
 };
 use crate::assets::{Category, ObjectLibrary};
 use crate::grasp::data::{write_cornell, write_jacquard, Format, Sample, Splits};
@@ -203,16 +203,8 @@ fn contact_heights(
 ) -> [f64; 2] {
     let mid = heights[heights.len() / 2];
     let chord_at = |z: f64| {
-        let base = Vector3::new(line.x, line.y, z);
-        let r1 = Ray::new(vec_to_rapier(&(base - d * 0.3)), vec_to_rapier(d));
-        let r2 = Ray::new(vec_to_rapier(&(base + d * 0.3)), vec_to_rapier(&-d));
-        match (
-            shape.cast_ray(pose, &r1, 0.6, true),
-            shape.cast_ray(pose, &r2, 0.6, true),
-        ) {
-            (Some(t1), Some(t2)) => 0.6 - t1 as f64 - t2 as f64,
-            _ => f64::NEG_INFINITY,
-        }
+        span_on_line(shape, pose, &Vector3::new(line.x, line.y, z), d)
+            .map_or(f64::NEG_INFINITY, |(near, far)| far - near)
     };
     let hi = heights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let lo = tip_z.min(hi);

@@ -160,6 +160,22 @@ pub fn top_down_grasp(
     })
 }
 
+/// Where the surface meets the line through `base` along `d`, cast from 0.3 m either
+/// side: the offsets from `base` of the nearest and the farthest hit. `None` where the
+/// line misses.
+pub(crate) fn span_on_line(
+    shape: &rapier3d::prelude::SharedShape,
+    pose: &rapier3d::math::Pose,
+    base: &Vector3<f64>,
+    d: &Vector3<f64>,
+) -> Option<(f64, f64)> {
+    let r1 = Ray::new(vec_to_rapier(&(base - d * 0.3)), vec_to_rapier(d));
+    let r2 = Ray::new(vec_to_rapier(&(base + d * 0.3)), vec_to_rapier(&-d));
+    let t1 = shape.cast_ray(pose, &r1, 0.6, true)?;
+    let t2 = shape.cast_ray(pose, &r2, 0.6, true)?;
+    Some((t1 as f64 - 0.3, 0.3 - t2 as f64))
+}
+
 /// The object's extent along `d` on the line through `line` (and on the two
 /// lines a pad half-width to each side), over the pad's heights: offsets of
 /// the nearest and farthest surface from `line`. `None` unless the centre
@@ -176,14 +192,9 @@ pub(crate) fn extent(
     for s in [0.0, -PAD_HALF_WIDTH_M, PAD_HALF_WIDTH_M] {
         for &z in heights {
             let base = Vector3::new(line.x, line.y, z) + e * s;
-            let r1 = Ray::new(vec_to_rapier(&(base - d * 0.3)), vec_to_rapier(d));
-            let r2 = Ray::new(vec_to_rapier(&(base + d * 0.3)), vec_to_rapier(&-d));
-            if let (Some(t1), Some(t2)) = (
-                shape.cast_ray(pose, &r1, 0.6, true),
-                shape.cast_ray(pose, &r2, 0.6, true),
-            ) {
-                near = near.min(t1 as f64 - 0.3);
-                far = far.max(0.3 - t2 as f64);
+            if let Some((n, f)) = span_on_line(shape, pose, &base, d) {
+                near = near.min(n);
+                far = far.max(f);
                 centre_hit |= s == 0.0;
             }
         }
