@@ -3,7 +3,7 @@
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    one_inference_thread_for_the_pipeline();
+    one_candle_thread();
     keep_freed_memory();
     match gazegrasp::cli::run(std::env::args_os()) {
         Ok(code) => code,
@@ -14,16 +14,18 @@ fn main() -> ExitCode {
     }
 }
 
-/// `demo` and `study` run GraspFormer's candle ops on one thread unless `RAYON_NUM_THREADS`
-/// or `CANDLE_NUM_THREADS` says otherwise. In the study on two cores a grasp detection took
-/// a median 71 ms with candle's two worker threads and 47 ms with one (the same 36 trials,
-/// bit-identical outcomes), where `bench grasp`, back to back, is faster with two (41
-/// against 46 ms). Set here, first thing, while the process has no other thread to race
-/// the environment with.
-fn one_inference_thread_for_the_pipeline() {
+/// `demo`, `study` and `train` run GraspFormer's candle ops on one thread unless
+/// `RAYON_NUM_THREADS` or `CANDLE_NUM_THREADS` says otherwise. In the study on two cores a
+/// grasp detection took a median 71 ms with candle's two worker threads and 47 ms with one
+/// (the same 36 trials, bit-identical outcomes), where `bench grasp`, back to back, is
+/// faster with two (41 against 46 ms). Training the nano model at 64-pixel crops ran 170-210
+/// crops a second on two threads alone and 250-280 on one, beside a second run on the other
+/// core. Set here, first thing, while the process has no other thread to race the
+/// environment with.
+fn one_candle_thread() {
     let pipeline = std::env::args_os()
         .nth(1)
-        .is_some_and(|a| a == "demo" || a == "study");
+        .is_some_and(|a| a == "demo" || a == "study" || a == "train");
     let chosen = ["RAYON_NUM_THREADS", "CANDLE_NUM_THREADS"]
         .iter()
         .any(|v| std::env::var_os(v).is_some());

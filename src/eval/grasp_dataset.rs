@@ -85,6 +85,11 @@ pub struct Confirmation {
     pub failures: Vec<String>,
 }
 
+/// The training set's objects held out for the object-wise split. Named, so that adding
+/// training objects does not change it: these four were every fifth of the 18 seen and
+/// training objects in name order before the extra training objects came.
+pub const OBJECT_VAL: &[&str] = &["bottle", "mouse", "soda_can", "wrench"];
+
 /// Opening beyond the object's chord when the fingers come down.
 const OPENING_MARGIN_M: f64 = 0.02;
 /// The least room left, both sides together, between the fully open fingers and the
@@ -444,9 +449,12 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
         .collect();
     names.sort();
     anyhow::ensure!(!names.is_empty(), "no objects in the {:?} set", opts.set);
-    // Object-wise split: every fifth object of the training set is held out.
     let object_val_names: Vec<String> = match opts.set {
-        ObjectSet::Train => names.iter().skip(2).step_by(5).cloned().collect(),
+        ObjectSet::Train => names
+            .iter()
+            .filter(|n| OBJECT_VAL.contains(&n.as_str()))
+            .cloned()
+            .collect(),
         _ => names.clone(),
     };
     let train_names: Vec<String> = names
@@ -624,6 +632,27 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_object_wise_split_names_training_set_objects() {
+        let lib = ObjectLibrary::builtin().expect("builtin");
+        for n in OBJECT_VAL {
+            let o = lib.get(n).unwrap_or_else(|e| panic!("{e}"));
+            assert!(
+                ObjectSet::Train.includes(o.category),
+                "{n}: {:?}",
+                o.category
+            );
+        }
+        let train = lib
+            .iter()
+            .filter(|o| ObjectSet::Train.includes(o.category))
+            .count();
+        assert!(
+            train >= 4 * OBJECT_VAL.len(),
+            "{train} training-set objects"
+        );
+    }
 
     fn at(z: f64) -> rapier3d::math::Pose {
         pose_to_rapier(&Pose::from_parts(
