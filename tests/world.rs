@@ -241,3 +241,42 @@ fn place_puts_a_held_object_down_where_asked_and_lets_go() {
         "{c:?}"
     );
 }
+
+#[test]
+fn standing_cylinders_stay_put_and_are_picked() {
+    // A cylinder's end has more than the four corners parry's contacts take from a face;
+    // as one hull the glue stick rocked and walked and, after about two seconds, fell over.
+    let text =
+        "name = \"standing\"\n[table]\ncenter = [0.5, 0.0]\nsize = [1.2, 1.2, 0.05]\ntop_z = 0.0\n\
+        [[objects]]\nname = \"glue_stick\"\nxy = [0.5, 0.0]\n\
+        [[objects]]\nname = \"food_tin\"\nxy = [0.5, 0.15]\n\
+        [[objects]]\nname = \"soda_can\"\nxy = [0.45, -0.15]\n";
+    let scene = Scene::from_str(text, Path::new("standing.toml"), None).expect("scene");
+    let model = RobotModel::panda();
+    let mut world = SimWorld::new(&scene, model.clone(), SimConfig::default()).expect("world");
+    let start: Vec<_> = (0..3).map(|i| world.object_pose(i)).collect();
+    for _ in 0..1500 {
+        world.step();
+    }
+    for (i, s) in start.iter().enumerate() {
+        let p = world.object_pose(i);
+        let moved = (p.translation.vector - s.translation.vector).norm();
+        let tilt = (p.rotation * nalgebra::Vector3::z()).angle(&nalgebra::Vector3::z());
+        assert!(
+            moved < 1e-3 && tilt < 0.5f64.to_radians(),
+            "{}: moved {moved} m, tilted {} deg",
+            scene.objects[i].def.name,
+            tilt.to_degrees()
+        );
+    }
+    let r = scripted::run(
+        &scene,
+        &model,
+        &[],
+        &SimConfig::default(),
+        &MotionConfig::default(),
+        &PickCriteria::default(),
+        threads(),
+    );
+    assert_eq!(r.succeeded, 3, "{:?}", r.objects);
+}

@@ -129,13 +129,7 @@ impl TriMesh {
     /// A cylinder along z from -length/2 to length/2, as a regular prism
     /// with a flat face (not an edge) towards local +x and -x.
     pub fn cylinder(radius: f64, length: f64, segments: usize) -> Self {
-        let outline: Vec<[f64; 2]> = (0..segments)
-            .map(|i| {
-                let a = std::f64::consts::PI * (2 * i + 1) as f64 / segments as f64;
-                [radius * a.cos(), radius * a.sin()]
-            })
-            .collect();
-        let mut m = TriMesh::extrusion(&outline, length);
+        let mut m = TriMesh::extrusion(&cylinder_outline(radius, segments), length);
         for p in &mut m.positions {
             p.z -= 0.5 * length;
         }
@@ -171,6 +165,17 @@ impl TriMesh {
 }
 
 /// Signed area of a polygon (positive if counter-clockwise).
+/// A cylinder's cross-section: a regular polygon of `segments` corners on a circle of
+/// `radius`, counter-clockwise, with an edge (not a corner) on each axis for even counts.
+pub fn cylinder_outline(radius: f64, segments: usize) -> Vec<[f64; 2]> {
+    (0..segments)
+        .map(|i| {
+            let a = std::f64::consts::PI * (2 * i + 1) as f64 / segments as f64;
+            [radius * a.cos(), radius * a.sin()]
+        })
+        .collect()
+}
+
 pub fn signed_area(poly: &[[f64; 2]]) -> f64 {
     let n = poly.len();
     (0..n)

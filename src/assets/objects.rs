@@ -1,4 +1,4 @@
-use super::mesh::{convex_decomposition, signed_area, TriMesh};
+use super::mesh::{convex_decomposition, cylinder_outline, signed_area, TriMesh};
 use super::{parse_toml, ConfigError};
 use crate::math::{pose_xyz_rpy, Pose};
 use nalgebra::{Point3, Vector3};
@@ -273,6 +273,35 @@ fn positive(field: &str, v: f64) -> Result<f64, String> {
     }
 }
 
+/// A convex polygon (counter-clockwise) cut into pieces of at most four corners: quads
+/// fanned from its first corner, and a last triangle where the count is odd. parry's
+/// contacts take at most four corners of a face (the first four, in its
+/// `PolygonalFeatureMap` for convex polyhedra), so a prism whose end has more stood on a
+/// sliver of it: a standing cylinder rocked and walked across the table by itself and a
+/// tall one fell over, untouched.
+fn prism_pieces(poly: &[[f64; 2]]) -> Vec<Vec<[f64; 2]>> {
+    if poly.len() <= 4 {
+        return vec![poly.to_vec()];
+    }
+    let mut pieces = Vec::new();
+    let mut i = 1;
+    while i + 1 < poly.len() {
+        let end = (i + 3).min(poly.len());
+        let mut piece = vec![poly[0]];
+        piece.extend_from_slice(&poly[i..end]);
+        pieces.push(piece);
+        i = end - 1;
+    }
+    pieces
+}
+
+/// The corners of the prism over `poly` from `z0` to `z1`.
+fn prism_points(poly: &[[f64; 2]], z0: f64, z1: f64) -> Vec<Point3<f64>> {
+    poly.iter()
+        .flat_map(|p| [Point3::new(p[0], p[1], z0), Point3::new(p[0], p[1], z1)])
+        .collect()
+}
+
 /// Adds the shape's mesh and collision parts, transformed by `object_from_shape`.
 fn generate(
     shape: &ShapeDef,
@@ -340,18 +369,29 @@ fn generate(
                 return Err(format!("{field}.segments = {segments}: must be in 6..=128"));
             }
             // The collision shape is the prism itself, so a hexagonal pencil
-            // lies on a face instead of rolling.
+            // lies on a face instead of rolling. Standing (along z), it is cut in
+            // quadrilateral pieces (see `prism_pieces`), so that it stands on its
+            // whole end. Lying, it is one hull: the pieces' cuts meet the side edges
+            // the fingers squeeze, and a lying pencil's edges split that way let the
+            // closing fingers through.
             let m = TriMesh::cylinder(r, l, *segments);
-            let hull = ConvexShape::Hull {
-                points: m.positions.clone(),
+            let local = axis.rotation_from_z();
+            mesh.append(&m, &(object_from_shape * local));
+            let outline = cylinder_outline(r, *segments);
+            let pieces = if *axis == Axis::Z {
+                prism_pieces(&outline)
+            } else {
+                vec![outline]
             };
-            let n = *segments as f64;
-            add(
-                m,
-                axis.rotation_from_z(),
-                hull,
-                0.5 * n * r * r * (std::f64::consts::TAU / n).sin() * l,
-            );
+            for piece in pieces {
+                parts.push(CollisionPart {
+                    object_from_part: object_from_shape * local,
+                    volume_m3: signed_area(&piece) * l,
+                    shape: ConvexShape::Hull {
+                        points: prism_points(&piece, -0.5 * l, 0.5 * l),
+                    },
+                });
+            }
         }
         ShapeDef::Capsule {
             radius,
@@ -394,16 +434,15 @@ fn generate(
             mesh.append(&m, object_from_shape);
             for piece in convex_decomposition(&poly) {
                 let pts: Vec<[f64; 2]> = piece.iter().map(|&i| poly[i]).collect();
-                let area = signed_area(&pts);
-                let points = pts
-                    .iter()
-                    .flat_map(|p| [Point3::new(p[0], p[1], 0.0), Point3::new(p[0], p[1], h)])
-                    .collect();
-                parts.push(CollisionPart {
-                    object_from_part: *object_from_shape,
-                    shape: ConvexShape::Hull { points },
-                    volume_m3: area * h,
-                });
+                for quad in prism_pieces(&pts) {
+                    parts.push(CollisionPart {
+                        object_from_part: *object_from_shape,
+                        volume_m3: signed_area(&quad) * h,
+                        shape: ConvexShape::Hull {
+                            points: prism_points(&quad, 0.0, h),
+                        },
+                    });
+                }
             }
         }
         ShapeDef::Compound { parts: list } => {
@@ -513,26 +552,59 @@ const BUILTIN: &[(&str, &str)] = &[
     // Extra training objects (2026-12-21): more shapes for the grasp detector to learn from.
     ("battery", include_str!("../../assets/objects/battery.toml")),
     ("brush", include_str!("../../assets/objects/brush.toml")),
-    ("cucumber", include_str!("../../assets/objects/cucumber.toml")),
+    (
+        "cucumber",
+        include_str!("../../assets/objects/cucumber.toml"),
+    ),
     ("egg", include_str!("../../assets/objects/egg.toml")),
     ("eraser", include_str!("../../assets/objects/eraser.toml")),
-    ("flashlight", include_str!("../../assets/objects/flashlight.toml")),
-    ("food_tin", include_str!("../../assets/objects/food_tin.toml")),
+    (
+        "flashlight",
+        include_str!("../../assets/objects/flashlight.toml"),
+    ),
+    (
+        "food_tin",
+        include_str!("../../assets/objects/food_tin.toml"),
+    ),
     ("fork", include_str!("../../assets/objects/fork.toml")),
     ("hammer", include_str!("../../assets/objects/hammer.toml")),
-    ("jenga_block", include_str!("../../assets/objects/jenga_block.toml")),
+    (
+        "jenga_block",
+        include_str!("../../assets/objects/jenga_block.toml"),
+    ),
     ("key", include_str!("../../assets/objects/key.toml")),
-    ("l_bracket", include_str!("../../assets/objects/l_bracket.toml")),
-    ("matchbox", include_str!("../../assets/objects/matchbox.toml")),
-    ("paper_cup", include_str!("../../assets/objects/paper_cup.toml")),
-    ("pill_bottle", include_str!("../../assets/objects/pill_bottle.toml")),
+    (
+        "l_bracket",
+        include_str!("../../assets/objects/l_bracket.toml"),
+    ),
+    (
+        "matchbox",
+        include_str!("../../assets/objects/matchbox.toml"),
+    ),
+    (
+        "paper_cup",
+        include_str!("../../assets/objects/paper_cup.toml"),
+    ),
+    (
+        "pill_bottle",
+        include_str!("../../assets/objects/pill_bottle.toml"),
+    ),
     ("plum", include_str!("../../assets/objects/plum.toml")),
     ("ruler", include_str!("../../assets/objects/ruler.toml")),
     ("spatula", include_str!("../../assets/objects/spatula.toml")),
-    ("spray_can", include_str!("../../assets/objects/spray_can.toml")),
+    (
+        "spray_can",
+        include_str!("../../assets/objects/spray_can.toml"),
+    ),
     ("star", include_str!("../../assets/objects/star.toml")),
-    ("toothbrush", include_str!("../../assets/objects/toothbrush.toml")),
-    ("usb_stick", include_str!("../../assets/objects/usb_stick.toml")),
+    (
+        "toothbrush",
+        include_str!("../../assets/objects/toothbrush.toml"),
+    ),
+    (
+        "usb_stick",
+        include_str!("../../assets/objects/usb_stick.toml"),
+    ),
 ];
 
 /// Object definitions by name.
@@ -641,6 +713,29 @@ mod tests {
         let pencil = lib.get("pencil").expect("pencil");
         let (lo, hi) = pencil.bounds();
         assert!(((hi - lo).max() - 0.175).abs() < 0.002);
+    }
+
+    #[test]
+    fn prism_ends_are_cut_in_pieces_of_at_most_four_corners() {
+        for n in 3..=13 {
+            let poly = cylinder_outline(0.02, n);
+            let pieces = prism_pieces(&poly);
+            assert!(
+                pieces.iter().all(|p| (3..=4).contains(&p.len())),
+                "{n}: {pieces:?}"
+            );
+            assert!(
+                pieces.iter().all(|p| signed_area(p) > 0.0),
+                "{n}: clockwise piece"
+            );
+            let sum: f64 = pieces.iter().map(|p| signed_area(p)).sum();
+            assert!((sum - signed_area(&poly)).abs() < 1e-12, "{n}: {sum}");
+        }
+        let lib = ObjectLibrary::builtin().expect("builtin");
+        let can = lib.get("soda_can").expect("can");
+        assert!(can.collision.len() > 1);
+        let pencil = lib.get("pencil").expect("pencil");
+        assert_eq!(pencil.collision.len(), 1, "a lying prism stays one hull");
     }
 
     #[test]
