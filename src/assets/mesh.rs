@@ -164,9 +164,9 @@ impl TriMesh {
     }
 }
 
-/// Signed area of a polygon (positive if counter-clockwise).
 /// A cylinder's cross-section: a regular polygon of `segments` corners on a circle of
-/// `radius`, counter-clockwise, with an edge (not a corner) on each axis for even counts.
+/// `radius`, counter-clockwise, the first at half a segment's angle from +x (so an edge,
+/// not a corner, crosses +x).
 pub fn cylinder_outline(radius: f64, segments: usize) -> Vec<[f64; 2]> {
     (0..segments)
         .map(|i| {
@@ -176,6 +176,7 @@ pub fn cylinder_outline(radius: f64, segments: usize) -> Vec<[f64; 2]> {
         .collect()
 }
 
+/// Signed area of a polygon (positive if counter-clockwise).
 pub fn signed_area(poly: &[[f64; 2]]) -> f64 {
     let n = poly.len();
     (0..n)

@@ -279,9 +279,21 @@ fn positive(field: &str, v: f64) -> Result<f64, String> {
 /// `PolygonalFeatureMap` for convex polyhedra), so a prism whose end has more stood on a
 /// sliver of it: a standing cylinder rocked and walked across the table by itself and a
 /// tall one fell over, untouched.
+/// Corners where the outline runs straight on (a convex piece of a decomposition may
+/// have them) are dropped first, so that no piece is flat.
 fn prism_pieces(poly: &[[f64; 2]]) -> Vec<Vec<[f64; 2]>> {
+    let n = poly.len();
+    let poly: Vec<[f64; 2]> = (0..n)
+        .filter(|&i| {
+            let (a, b, c) = (poly[(i + n - 1) % n], poly[i], poly[(i + 1) % n]);
+            let cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
+            let scale = (b[0] - a[0]).hypot(b[1] - a[1]) * (c[0] - b[0]).hypot(c[1] - b[1]);
+            cross.abs() > 1e-9 * scale
+        })
+        .map(|i| poly[i])
+        .collect();
     if poly.len() <= 4 {
-        return vec![poly.to_vec()];
+        return vec![poly];
     }
     let mut pieces = Vec::new();
     let mut i = 1;
@@ -369,7 +381,8 @@ fn generate(
                 return Err(format!("{field}.segments = {segments}: must be in 6..=128"));
             }
             // The collision shape is the prism itself, so a hexagonal pencil
-            // lies on a face instead of rolling. Standing (along z), it is cut in
+            // lies on a face instead of rolling. Standing (its axis within 26 degrees
+            // of the object's z, a compound's part turned as placed), it is cut in
             // quadrilateral pieces (see `prism_pieces`), so that it stands on its
             // whole end. Lying, it is one hull: the pieces' cuts meet the side edges
             // the fingers squeeze, and a lying pencil's edges split that way let the
@@ -378,7 +391,8 @@ fn generate(
             let local = axis.rotation_from_z();
             mesh.append(&m, &(object_from_shape * local));
             let outline = cylinder_outline(r, *segments);
-            let pieces = if *axis == Axis::Z {
+            let along = (object_from_shape * local).rotation * Vector3::z();
+            let pieces = if along.z.abs() > 0.9 {
                 prism_pieces(&outline)
             } else {
                 vec![outline]
@@ -731,6 +745,25 @@ mod tests {
             let sum: f64 = pieces.iter().map(|p| signed_area(p)).sum();
             assert!((sum - signed_area(&poly)).abs() < 1e-12, "{n}: {sum}");
         }
+        // Straight-on corners (a T's bar meets its stem on one line) give no flat piece.
+        let bar = [
+            [0.04, 0.03],
+            [0.04, 0.04],
+            [-0.02, 0.04],
+            [-0.02, 0.03],
+            [0.0, 0.03],
+            [0.02, 0.03],
+        ];
+        let pieces = prism_pieces(&bar);
+        assert!(pieces.iter().all(|p| signed_area(p) > 1e-6), "{pieces:?}");
+        let t = "name='t'\ncategory='training'\nmass_kg=0.05\ncolor=[1,1,1]\nshape={kind='extrusion', height=0.01, outline=[[0.0,0.03],[0.0,0.0],[0.02,0.0],[0.02,0.03],[0.04,0.03],[0.04,0.04],[-0.02,0.04],[-0.02,0.03]]}\n";
+        let def = ObjectDef::from_toml(t, Path::new("t.toml")).expect("a T");
+        assert!(
+            def.collision.iter().all(|p| p.volume_m3 > 1e-8),
+            "{:?}",
+            def.collision
+        );
+        assert!((def.volume_m3() - (0.02 * 0.03 + 0.06 * 0.01) * 0.01).abs() < 1e-12);
         let lib = ObjectLibrary::builtin().expect("builtin");
         let can = lib.get("soda_can").expect("can");
         assert!(can.collision.len() > 1);
