@@ -19,19 +19,24 @@ fn threads() -> usize {
         .min(4)
 }
 
-#[test]
-fn scripted_picks_lift_at_least_eleven_of_the_twelve_paper_objects() {
-    let scene = Scene::paper_objects().expect("scene");
-    let model = RobotModel::panda();
-    let r = scripted::run(
-        &scene,
-        &model,
+/// Scripted picks of every object of `scene`, with the default settings.
+fn scripted_picks(scene: &Scene, model: &RobotModel) -> scripted::ScriptedReport {
+    scripted::run(
+        scene,
+        model,
         &[],
         &SimConfig::default(),
         &MotionConfig::default(),
         &PickCriteria::default(),
         threads(),
-    );
+    )
+}
+
+#[test]
+fn scripted_picks_lift_at_least_eleven_of_the_twelve_paper_objects() {
+    let scene = Scene::paper_objects().expect("scene");
+    let model = RobotModel::panda();
+    let r = scripted_picks(&scene, &model);
     assert_eq!(r.total, 12);
     for o in &r.objects {
         eprintln!(
@@ -269,14 +274,6 @@ fn standing_cylinders_stay_put_and_are_picked() {
             tilt.to_degrees()
         );
     }
-    let r = scripted::run(
-        &scene,
-        &model,
-        &[],
-        &SimConfig::default(),
-        &MotionConfig::default(),
-        &PickCriteria::default(),
-        threads(),
-    );
+    let r = scripted_picks(&scene, &model);
     assert_eq!(r.succeeded, 3, "{:?}", r.objects);
 }

@@ -505,120 +505,65 @@ fn self_intersects(poly: &[[f64; 2]]) -> bool {
     false
 }
 
-/// The objects shipped with gazegrasp, embedded so the binary runs anywhere.
-const BUILTIN: &[(&str, &str)] = &[
-    ("apple", include_str!("../../assets/objects/apple.toml")),
-    ("mouse", include_str!("../../assets/objects/mouse.toml")),
-    (
-        "remote_control",
-        include_str!("../../assets/objects/remote_control.toml"),
-    ),
-    ("pencil", include_str!("../../assets/objects/pencil.toml")),
-    ("orange", include_str!("../../assets/objects/orange.toml")),
-    (
-        "staples_box",
-        include_str!("../../assets/objects/staples_box.toml"),
-    ),
-    ("knife", include_str!("../../assets/objects/knife.toml")),
-    (
-        "screwdriver",
-        include_str!("../../assets/objects/screwdriver.toml"),
-    ),
-    (
-        "scissors",
-        include_str!("../../assets/objects/scissors.toml"),
-    ),
-    (
-        "toothpaste_box",
-        include_str!("../../assets/objects/toothpaste_box.toml"),
-    ),
-    ("razor", include_str!("../../assets/objects/razor.toml")),
-    ("toy", include_str!("../../assets/objects/toy.toml")),
-    ("mug", include_str!("../../assets/objects/mug.toml")),
-    ("bottle", include_str!("../../assets/objects/bottle.toml")),
-    (
-        "soda_can",
-        include_str!("../../assets/objects/soda_can.toml"),
-    ),
-    ("cube", include_str!("../../assets/objects/cube.toml")),
-    (
-        "soap_bar",
-        include_str!("../../assets/objects/soap_bar.toml"),
-    ),
-    ("sponge", include_str!("../../assets/objects/sponge.toml")),
-    ("banana", include_str!("../../assets/objects/banana.toml")),
-    ("lemon", include_str!("../../assets/objects/lemon.toml")),
-    (
-        "tennis_ball",
-        include_str!("../../assets/objects/tennis_ball.toml"),
-    ),
-    ("marker", include_str!("../../assets/objects/marker.toml")),
-    ("spoon", include_str!("../../assets/objects/spoon.toml")),
-    ("wrench", include_str!("../../assets/objects/wrench.toml")),
-    (
-        "glue_stick",
-        include_str!("../../assets/objects/glue_stick.toml"),
-    ),
-    (
-        "tape_roll",
-        include_str!("../../assets/objects/tape_roll.toml"),
-    ),
-    // Extra training objects (2026-12-21): more shapes for the grasp detector to learn from.
-    ("battery", include_str!("../../assets/objects/battery.toml")),
-    ("brush", include_str!("../../assets/objects/brush.toml")),
-    (
-        "cucumber",
-        include_str!("../../assets/objects/cucumber.toml"),
-    ),
-    ("egg", include_str!("../../assets/objects/egg.toml")),
-    ("eraser", include_str!("../../assets/objects/eraser.toml")),
-    (
-        "flashlight",
-        include_str!("../../assets/objects/flashlight.toml"),
-    ),
-    (
-        "food_tin",
-        include_str!("../../assets/objects/food_tin.toml"),
-    ),
-    ("fork", include_str!("../../assets/objects/fork.toml")),
-    ("hammer", include_str!("../../assets/objects/hammer.toml")),
-    (
-        "jenga_block",
-        include_str!("../../assets/objects/jenga_block.toml"),
-    ),
-    ("key", include_str!("../../assets/objects/key.toml")),
-    (
-        "l_bracket",
-        include_str!("../../assets/objects/l_bracket.toml"),
-    ),
-    (
-        "matchbox",
-        include_str!("../../assets/objects/matchbox.toml"),
-    ),
-    (
-        "paper_cup",
-        include_str!("../../assets/objects/paper_cup.toml"),
-    ),
-    (
-        "pill_bottle",
-        include_str!("../../assets/objects/pill_bottle.toml"),
-    ),
-    ("plum", include_str!("../../assets/objects/plum.toml")),
-    ("ruler", include_str!("../../assets/objects/ruler.toml")),
-    ("spatula", include_str!("../../assets/objects/spatula.toml")),
-    (
-        "spray_can",
-        include_str!("../../assets/objects/spray_can.toml"),
-    ),
-    ("star", include_str!("../../assets/objects/star.toml")),
-    (
-        "toothbrush",
-        include_str!("../../assets/objects/toothbrush.toml"),
-    ),
-    (
-        "usb_stick",
-        include_str!("../../assets/objects/usb_stick.toml"),
-    ),
+/// The shipped objects as `(name, file text)`, embedded from `assets/objects/NAME.toml`.
+macro_rules! embedded_objects {
+    ($($name:literal),* $(,)?) => {
+        &[$(($name, include_str!(concat!("../../assets/objects/", $name, ".toml")))),*]
+    };
+}
+
+/// The objects shipped with gazegrasp, embedded so the binary runs anywhere: the paper's
+/// twelve study objects, the training objects, and (from 2026-12-21) the extra training
+/// objects, more shapes for the grasp detector to learn from.
+const BUILTIN: &[(&str, &str)] = embedded_objects![
+    "apple",
+    "mouse",
+    "remote_control",
+    "pencil",
+    "orange",
+    "staples_box",
+    "knife",
+    "screwdriver",
+    "scissors",
+    "toothpaste_box",
+    "razor",
+    "toy",
+    "mug",
+    "bottle",
+    "soda_can",
+    "cube",
+    "soap_bar",
+    "sponge",
+    "banana",
+    "lemon",
+    "tennis_ball",
+    "marker",
+    "spoon",
+    "wrench",
+    "glue_stick",
+    "tape_roll",
+    "battery",
+    "brush",
+    "cucumber",
+    "egg",
+    "eraser",
+    "flashlight",
+    "food_tin",
+    "fork",
+    "hammer",
+    "jenga_block",
+    "key",
+    "l_bracket",
+    "matchbox",
+    "paper_cup",
+    "pill_bottle",
+    "plum",
+    "ruler",
+    "spatula",
+    "spray_can",
+    "star",
+    "toothbrush",
+    "usb_stick",
 ];
 
 /// Object definitions by name.
