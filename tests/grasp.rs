@@ -159,9 +159,17 @@ fn dataset_train_and_eval_end_to_end() {
         log["segments"][0]["options"]["pretrain_shapes"].as_u64(),
         Some(1)
     );
-    // Of pcd0001, pcd0004 and pcd0005 only the last has a grasp (the others show objects too
-    // wide for the gripper).
-    assert_eq!(log["train_images"].as_u64(), Some(1));
+    // Training takes the images in neither split (pcd0001, pcd0004, pcd0005) that have a
+    // grasp (an object too wide for the gripper in every direction has none).
+    let with_grasps = ["pcd0001", "pcd0004", "pcd0005"]
+        .iter()
+        .filter(|n| {
+            let cpos = std::fs::read_to_string(data.join(format!("{n}cpos.txt"))).unwrap();
+            !cpos.trim().is_empty()
+        })
+        .count() as u64;
+    assert!(with_grasps >= 1);
+    assert_eq!(log["train_images"].as_u64(), Some(with_grasps));
     assert!(log["rows"]
         .as_array()
         .unwrap()
