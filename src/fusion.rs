@@ -415,8 +415,8 @@ pub fn span_along(
     Some((walk(-1.0), walk(1.0)))
 }
 
-/// The least room the open fingers of a shape grasp, or of a network grasp re-centred on
-/// the object, leave on each side of the chord (metres).
+/// The least room the open fingers of a shape grasp leave on each side of the chord
+/// (metres).
 pub const FIT_MARGIN_M: f64 = 0.0025;
 
 /// What a finger pad of half width `half_px` closing along `angle` through `centre` would
@@ -644,6 +644,16 @@ pub fn choose(
     };
     let (x, y) = (i % mw, i / mw);
     let rect = spec.rect_to_source(&grasp_at(maps, x, y, &cfg.decode));
+    let px_per_m = px_per_m_at(view, region, rect.x, rect.y);
+    let rect = centre_across(
+        &rect,
+        region,
+        silhouette,
+        view.depth_m,
+        (view.width, view.height),
+        px_per_m,
+        cfg,
+    );
     let sigma = cfg.decode.angle_sigma_px;
     let confidence =
         blur_at(&maps.cos2, mh, mw, sigma, x, y).hypot(blur_at(&maps.sin2, mh, mw, sigma, x, y));
@@ -655,7 +665,6 @@ pub fn choose(
         angle_confidence: confidence,
         angle_source: AngleSource::Model,
     };
-    let px_per_m = px_per_m_at(view, region, rect.x, rect.y);
     let uncertain = confidence < cfg.min_angle_confidence;
     let axis = (uncertain || cfg.refine_angle_deg >= 0.0)
         .then(|| {
@@ -723,14 +732,118 @@ fn px_per_m_at(view: &RgbdView, region: &[bool], x: f64, y: f64) -> f64 {
     view.intrinsics.fx / if surface > 0.0 { surface as f64 } else { 0.4 }
 }
 
+/// Once a grasp moves across ([`centre_across`]), it walks on while the object is wider
+/// under one pad edge than under the other by more than this (metres): three times the
+/// chord's noise from the depth's ragged silhouette.
+pub const LEAN_TOLERANCE_M: f64 = 0.003;
+
+/// A grasp moves across ([`centre_across`]) where the object's outline beside the pads
+/// leaves the closing line by more than this angle (degrees): the contact normal at a pad's
+/// edge is outside a friction cone of the labeller's 20 degrees.
+pub const EDGE_CONE_DEG: f64 = 20.0;
+
+/// ... and where the gazed surface under the pad edge on the narrower side lies deeper than
+/// under the other by more than this (metres; five times the D435i's noise at the grasp
+/// view's 0.4 m), or is not there: a rounded body, not a flat part whose outline flares.
+pub const DOME_M: f64 = 0.003;
+
+/// The grasp `rect` moved across its closing line (along the pads' width) to where the pads
+/// meet a rounded object on its widest line. A flat pad meets the outermost points within
+/// its width: off a ball's widest line it meets the ball with its edge only, where the
+/// surface's normal is well off the closing line, and the squeeze turns the ball out of the
+/// grasp (an apple grasped 3 cm off its middle, where the gaze met its near side, closed to
+/// 6.2 cm on its 7.5 and slipped). The object's chord along the closing line
+/// ([`span_along`], three lines averaged) under the pads' two edges tells: where it
+/// differs by more than the outline's slope at [`EDGE_CONE_DEG`] allows and the surface
+/// falls away on the narrower side ([`DOME_M`]), the grasp walks a pixel at a time towards
+/// the longer, while the difference stays over [`LEAN_TOLERANCE_M`] and the surface still
+/// falls away, on the gazed surface (`region`), up to half the stroke; then back to where
+/// what the pads meet ([`pad_extent`]) fits the stroke. Kept where the pads meet an even
+/// width (a pencil, a handle, a box), a gentle taper (a blade) or a flat part whose outline
+/// flares (a scissors' handles beside the blade: moved there, grasps came out wider than
+/// the stroke or slipped), or where the centre is off the silhouette.
+pub fn centre_across(
+    rect: &GraspRect,
+    region: &[bool],
+    silhouette: &dyn Fn(usize) -> bool,
+    depth_m: &[f32],
+    (width, height): (usize, usize),
+    px_per_m: f64,
+    cfg: &FusionConfig,
+) -> GraspRect {
+    let angle = rect.angle_rad;
+    let max_px = cfg.max_opening_m * px_per_m;
+    let half_px = cfg.pad_half_width_m * px_per_m;
+    let tol = LEAN_TOLERANCE_M * px_per_m;
+    let reach = 0.5 * max_px;
+    let (s, c) = angle.sin_cos();
+    let at = |o: f64| (rect.x - o * s, rect.y + o * c);
+    let line = |o: f64| {
+        span_along(silhouette, width, height, at(o), angle, max_px, 3.0)
+            .map_or(0.0, |(lo, hi)| hi - lo + 1.0)
+    };
+    let chord = |o: f64| (line(o - 1.0) + line(o) + line(o + 1.0)) / 3.0;
+    let lean = |o: f64| chord(o + half_px) - chord(o - half_px);
+    if line(0.0) == 0.0 {
+        return *rect;
+    }
+    // Each end of the chord moves by half the difference over the pads' width.
+    let l0 = lean(0.0);
+    if l0.abs() / (4.0 * half_px) <= EDGE_CONE_DEG.to_radians().tan() {
+        return *rect;
+    }
+    let pixel = |(x, y): (f64, f64)| {
+        let (x, y) = (x.round(), y.round());
+        (x >= 0.0 && y >= 0.0 && (x as usize) < width && (y as usize) < height)
+            .then(|| y as usize * width + x as usize)
+            .filter(|&i| region[i])
+    };
+    let on_surface = |o: f64| pixel(at(o)).is_some();
+    // The gazed surface's depth about a point: the median of its valid pixels within 2 px.
+    let depth_near = |(x, y): (f64, f64)| {
+        let mut ds: Vec<f32> = (-2..=2)
+            .flat_map(|dy| (-2..=2).map(move |dx| (x + dx as f64, y + dy as f64)))
+            .filter_map(pixel)
+            .map(|i| depth_m[i])
+            .filter(|d| *d > 0.0 && d.is_finite())
+            .collect();
+        ds.sort_by(f32::total_cmp);
+        ds.get(ds.len() / 2).copied()
+    };
+    let dir = l0.signum();
+    let falls_away = |o: f64| match (
+        depth_near(at(o + dir * half_px)),
+        depth_near(at(o - dir * half_px)),
+    ) {
+        (Some(wide), Some(narrow)) => (narrow - wide) as f64 > DOME_M,
+        (Some(_), None) => true,
+        _ => false,
+    };
+    let mut o = 0.0;
+    while (o + dir).abs() <= reach && lean(o) * dir > tol && falls_away(o) && on_surface(o + dir) {
+        o += dir;
+    }
+    let fits = |o: f64| {
+        pad_extent(silhouette, (width, height), at(o), angle, max_px, half_px)
+            .is_some_and(|(lo, hi)| hi - lo + 1.0 <= max_px)
+    };
+    while o != 0.0 && !fits(o) {
+        o -= dir;
+    }
+    let (x, y) = at(o);
+    GraspRect::new(x, y, angle, rect.width_px, rect.jaw_px)
+}
+
 /// The network's grasp `rect` with its opening capped at the stroke, whatever the network
 /// asks, and widened where the open fingers would come down on the object: where what the
 /// pads meet of `silhouette` along the closing line ([`pad_extent`]) reaches closer to
 /// either finger than `shape_clearance_m`. Widened about the same centre while the stroke
 /// allows, else centred on what the pads meet, as a shape grasp is. Kept (capped) where
 /// the fingers clear already, where the centre is off the silhouette, or where the object
-/// is wider along the line than the stroke less 2.5 mm a side (a network's opening there
-/// is no better or worse).
+/// is wider along the line than the stroke (a network's opening there is no better or
+/// worse). An object that fits the stroke with less room than that is still centred on:
+/// an apple 7.5 cm across, grasped 1.3 cm off its middle at the full 8 cm, had one finger
+/// come down on its shoulder and slipped.
 pub fn clear_opening(
     rect: &GraspRect,
     silhouette: &dyn Fn(usize) -> bool,
@@ -757,7 +870,7 @@ pub fn clear_opening(
         capped
     } else if need <= max_px {
         GraspRect::new(rect.x, rect.y, angle, need, need * jaw)
-    } else if hi - lo + 1.0 > max_px - 2.0 * FIT_MARGIN_M * px_per_m {
+    } else if hi - lo + 1.0 > max_px {
         capped
     } else {
         centred_on_extent(centre, angle, (lo, hi), px_per_m, max_px, cfg)
@@ -1305,6 +1418,83 @@ mod tests {
         // A narrow strip that misses the lobe is the chord.
         let thin = strip_span(&sil, (w, h), centre, 0.0, chord, 100.0, 3.0, 3.0);
         assert_eq!(thin, chord);
+    }
+
+    #[test]
+    fn a_grasp_off_a_balls_widest_line_moves_onto_it_and_a_bar_grasp_stays() {
+        let (w, h) = (300, 300);
+        let cfg = FusionConfig::default();
+        // 1000 px a metre: the stroke is 80 px, a pad's half width 8, the tolerance 3.
+        let px_per_m = 1000.0;
+        // A ball 70 px across at (150, 150) whose top rises to 35 mm, and a flat bar 12 px
+        // across, x 20..120, y 40..52, 12 mm high, seen from 0.4 m.
+        let ball = |x: f64, y: f64, r: f64| r * r - (x - 150.0).powi(2) - (y - 150.0).powi(2);
+        let on_bar = |x: f64, y: f64| (20.0..=120.0).contains(&x) && (40.0..=52.0).contains(&y);
+        let m = mask(w, h, |x, y| ball(x, y, 35.0) >= 0.0 || on_bar(x, y));
+        let depth: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                let top = if on_bar(x, y) {
+                    12.0
+                } else {
+                    ball(x, y, 35.0).max(0.0).sqrt()
+                };
+                (0.4 - top / 1000.0) as f32
+            })
+            .collect();
+        let across = |r: &GraspRect, m: &[bool], d: &[f32]| {
+            centre_across(r, m, &|i: usize| m[i], d, (w, h), px_per_m, &cfg)
+        };
+        // Closing along x, 25 px below the ball's middle: it moves up to within a few
+        // pixels of it (where the top under the pad edges differs by under 3 mm: 6 px off,
+        // the pads meet the ball 10 degrees off its widest line), keeping its angle and
+        // opening.
+        let off = GraspRect::new(150.0, 175.0, 0.0, 78.0, 39.0);
+        let r = across(&off, &m, &depth);
+        assert!((r.x - 150.0).abs() < 1e-9, "{r:?}");
+        assert!((r.y - 150.0).abs() <= 7.0, "{r:?}");
+        assert_eq!((r.angle_rad, r.width_px, r.jaw_px), (0.0, 78.0, 39.0));
+        // The same outline flat (a disc 35 mm high): no dome, so it stays.
+        let flat = vec![0.365f32; w * h];
+        assert_eq!(across(&off, &m, &flat), off);
+        // Across the bar (closing along y) in its middle and near its end: the chord is
+        // the same under both pad edges in the middle, so it stays; with a pad edge off
+        // the end it moves in until the surface's depth is found within 2 px of that edge.
+        let right = std::f64::consts::FRAC_PI_2;
+        let mid = GraspRect::new(70.0, 46.0, right, 30.0, 15.0);
+        assert_eq!(across(&mid, &m, &depth), mid);
+        let end = GraspRect::new(116.0, 46.0, right, 30.0, 15.0);
+        let r = across(&end, &m, &depth);
+        assert!((110.0..=114.0).contains(&r.x), "{r:?}");
+        // A blade that widens gently (its edges 7 degrees off its axis), with a rounded
+        // top falling 8 mm across it: the slope is too small to move for.
+        let blade_at = |x: f64, y: f64| {
+            let half = (250.0 - x) / 8.0;
+            ((150.0..=250.0).contains(&x) && (y - 150.0).abs() <= half).then_some(half)
+        };
+        let blade = mask(w, h, |x, y| blade_at(x, y).is_some());
+        let blade_depth: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                let top =
+                    blade_at(x, y).map_or(0.0, |half| 8.0 - 8.0 * ((y - 150.0) / half).powi(2));
+                (0.4 - top / 1000.0) as f32
+            })
+            .collect();
+        let on_blade = GraspRect::new(200.0, 150.0, right, 30.0, 15.0);
+        assert_eq!(across(&on_blade, &blade, &blade_depth), on_blade);
+        // A ball wider than the stroke is not walked onto: a 100 px one.
+        let big = mask(w, h, |x, y| ball(x, y, 50.0) >= 0.0);
+        let big_depth: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                (0.4 - ball(x, y, 50.0).max(0.0).sqrt() / 1000.0) as f32
+            })
+            .collect();
+        let off = GraspRect::new(150.0, 190.0, 0.0, 78.0, 39.0);
+        let r = across(&off, &big, &big_depth);
+        // (what the pads meet passes 80 px at y = 188)
+        assert!((186.0..=190.0).contains(&r.y), "{r:?}");
     }
 
     #[test]
