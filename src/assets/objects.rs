@@ -564,6 +564,9 @@ const BUILTIN: &[(&str, &str)] = embedded_objects![
     "star",
     "toothbrush",
     "usb_stick",
+    "hand_mirror",
+    "set_square",
+    "coaster",
 ];
 
 /// Object definitions by name.

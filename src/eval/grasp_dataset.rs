@@ -492,9 +492,18 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
             }
         }
         let centre = [rng.range(0.40, 0.62), rng.range(-0.2, 0.2)];
-        let text = scene_text(&chosen, centre, rng.next_u64() >> 12);
-        let scene = Scene::from_str(&text, Path::new("grasp-dataset.toml"), None)
-            .context("placing the dataset scene")?;
+        let placement_seed = rng.next_u64() >> 12;
+        // Where the drawn objects do not all fit in the region (a jar lid and a coaster
+        // beside a banana), the last drawn stay out, down to the target alone.
+        let scene = loop {
+            let text = scene_text(&chosen, centre, placement_seed);
+            match Scene::from_str(&text, Path::new("grasp-dataset.toml"), None) {
+                Err(_) if chosen.len() > 1 => {
+                    chosen.pop();
+                }
+                r => break r.context("placing the dataset scene")?,
+            }
+        };
         let world = SimWorld::new(&scene, model.clone(), SimConfig::default())?;
         let table_z = scene.file.table.top_z;
         // Aim at the first object (the image's target) from a hand-like pose.
