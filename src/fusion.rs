@@ -737,14 +737,17 @@ fn px_per_m_at(view: &RgbdView, region: &[bool], x: f64, y: f64) -> f64 {
 /// chord's noise from the depth's ragged silhouette.
 pub const LEAN_TOLERANCE_M: f64 = 0.003;
 
-/// A grasp moves across ([`centre_across`]) where the object's outline beside the pads
-/// leaves the closing line by more than this angle (degrees): the contact normal at a pad's
-/// edge is outside a friction cone of the labeller's 20 degrees.
+/// A grasp moves across ([`centre_across`]) where the object's outline, averaged over the
+/// pads' width, slopes away from the pad faces by more than this angle (degrees): the
+/// labeller's friction cone, which the normal where a pad's edge meets it then leaves.
 pub const EDGE_CONE_DEG: f64 = 20.0;
 
 /// ... and where the gazed surface under the pad edge on the narrower side lies deeper than
 /// under the other by more than this (metres; five times the D435i's noise at the grasp
 /// view's 0.4 m), or is not there: a rounded body, not a flat part whose outline flares.
+/// A flat part's edge with a pad edge beyond it (a bar's end, or where the gazed region
+/// stops at a colour boundary) counts too, so such a grasp moves in by up to about a pad's
+/// half width.
 pub const DOME_M: f64 = 0.003;
 
 /// The grasp `rect` moved across its closing line (along the pads' width) to where the pads
@@ -1447,8 +1450,7 @@ mod tests {
         };
         // Closing along x, 25 px below the ball's middle: it moves up to within a few
         // pixels of it (where the top under the pad edges differs by under 3 mm: 6 px off,
-        // the pads meet the ball 10 degrees off its widest line), keeping its angle and
-        // opening.
+        // the pads' strip covers the widest line), keeping its angle and opening.
         let off = GraspRect::new(150.0, 175.0, 0.0, 78.0, 39.0);
         let r = across(&off, &m, &depth);
         assert!((r.x - 150.0).abs() < 1e-9, "{r:?}");
@@ -1466,8 +1468,9 @@ mod tests {
         let end = GraspRect::new(116.0, 46.0, right, 30.0, 15.0);
         let r = across(&end, &m, &depth);
         assert!((110.0..=114.0).contains(&r.x), "{r:?}");
-        // A blade that widens gently (its edges 7 degrees off its axis), with a rounded
-        // top falling 8 mm across it: the slope is too small to move for.
+        // A blade that widens gently (its edges 7 degrees off its axis), rounded across and
+        // rising 0.3 mm a pixel towards its wide end (the narrower side is deeper, by 4.8
+        // mm over the pads' width): only the outline's slope, too small, keeps it.
         let blade_at = |x: f64, y: f64| {
             let half = (250.0 - x) / 8.0;
             ((150.0..=250.0).contains(&x) && (y - 150.0).abs() <= half).then_some(half)
@@ -1476,8 +1479,9 @@ mod tests {
         let blade_depth: Vec<f32> = (0..w * h)
             .map(|i| {
                 let (x, y) = ((i % w) as f64, (i / w) as f64);
-                let top =
-                    blade_at(x, y).map_or(0.0, |half| 8.0 - 8.0 * ((y - 150.0) / half).powi(2));
+                let top = blade_at(x, y).map_or(0.0, |half| {
+                    8.0 - 8.0 * ((y - 150.0) / half).powi(2) + 0.3 * (250.0 - x)
+                });
                 (0.4 - top / 1000.0) as f32
             })
             .collect();
@@ -1493,8 +1497,8 @@ mod tests {
             .collect();
         let off = GraspRect::new(150.0, 190.0, 0.0, 78.0, 39.0);
         let r = across(&off, &big, &big_depth);
-        // (what the pads meet passes 80 px at y = 188)
-        assert!((186.0..=190.0).contains(&r.y), "{r:?}");
+        // (what the pads meet passes 80 px above y = 189)
+        assert!((188.5..=189.5).contains(&r.y), "{r:?}");
     }
 
     #[test]
