@@ -493,12 +493,15 @@ pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf
         }
         let centre = [rng.range(0.40, 0.62), rng.range(-0.2, 0.2)];
         let placement_seed = rng.next_u64() >> 12;
-        // Where the drawn objects do not all fit in the region (a jar lid and a coaster
-        // beside a banana), the last drawn stay out, down to the target alone.
+        // Where the drawn objects do not all fit in the region (a large flat object beside
+        // a banana), the last drawn stay out, down to the target alone; any other error is
+        // reported.
         let scene = loop {
             let text = scene_text(&chosen, centre, placement_seed);
             match Scene::from_str(&text, Path::new("grasp-dataset.toml"), None) {
-                Err(_) if chosen.len() > 1 => {
+                Err(crate::assets::ConfigError::Invalid { message, .. })
+                    if chosen.len() > 1 && message.contains("no free spot") =>
+                {
                     chosen.pop();
                 }
                 r => break r.context("placing the dataset scene")?,
