@@ -844,9 +844,9 @@ pub fn centre_across(
 /// allows, else centred on what the pads meet, as a shape grasp is. Kept (capped) where
 /// the fingers clear already, where the centre is off the silhouette, or where the object
 /// is wider along the line than the stroke (a network's opening there is no better or
-/// worse). An object that fits the stroke with less room than that is still centred on:
-/// an apple 7.5 cm across, grasped 1.3 cm off its middle at the full 8 cm, had one finger
-/// come down on its shoulder and slipped.
+/// worse). An object that fits the stroke with less room than 2.5 mm a side is centred on
+/// too: off centre, one finger would come down on it (in the study's apple, pencil and toy
+/// trials this changed no grasp).
 pub fn clear_opening(
     rect: &GraspRect,
     silhouette: &dyn Fn(usize) -> bool,
