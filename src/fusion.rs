@@ -733,8 +733,9 @@ fn px_per_m_at(view: &RgbdView, region: &[bool], x: f64, y: f64) -> f64 {
 }
 
 /// Once a grasp moves across ([`centre_across`]), it walks on while the object is wider
-/// under one pad edge than under the other by more than this (metres): three times the
-/// chord's noise from the depth's ragged silhouette.
+/// under one pad edge than under the other by more than this (metres): about 5 px at the
+/// grasp view's 1500 px a metre, above the pixel or two a ragged depth silhouette moves a
+/// chord's ends (a guess, not measured).
 pub const LEAN_TOLERANCE_M: f64 = 0.003;
 
 /// A grasp moves across ([`centre_across`]) where the object's outline, averaged over the
@@ -804,14 +805,13 @@ pub fn centre_across(
     let on_surface = |o: f64| pixel(at(o)).is_some();
     // The gazed surface's depth about a point: the median of its valid pixels within 2 px.
     let depth_near = |(x, y): (f64, f64)| {
-        let mut ds: Vec<f32> = (-2..=2)
+        let ds: Vec<f32> = (-2..=2)
             .flat_map(|dy| (-2..=2).map(move |dx| (x + dx as f64, y + dy as f64)))
             .filter_map(pixel)
             .map(|i| depth_m[i])
             .filter(|d| *d > 0.0 && d.is_finite())
             .collect();
-        ds.sort_by(f32::total_cmp);
-        ds.get(ds.len() / 2).copied()
+        (!ds.is_empty()).then(|| crate::grasp::crop::median(ds))
     };
     let dir = l0.signum();
     let falls_away = |o: f64| match (
