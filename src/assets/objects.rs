@@ -567,6 +567,8 @@ const BUILTIN: &[(&str, &str)] = embedded_objects![
     "hand_mirror",
     "set_square",
     "coaster",
+    "garden_trowel",
+    "pancake_turner",
 ];
 
 /// Object definitions by name.
