@@ -348,7 +348,7 @@ enum BenchWhat {
 }
 
 /// The shipped GraspFormer weights.
-pub const DEFAULT_MODEL: &str = "models/graspformer-nano39x96-rgbd.safetensors";
+pub const DEFAULT_MODEL: &str = "models/graspformer-nano41x96-rgbd.safetensors";
 
 fn default_rate_hz() -> f64 {
     1.0 / SimConfig::default().dt_s
