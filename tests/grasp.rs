@@ -33,7 +33,8 @@ fn dataset_train_and_eval_end_to_end() {
     .unwrap();
     // Labels of the images' targets were tried in physics, and most hold: at least two
     // thirds here (34 of 40 in the README's training set; on these scenes a spray can's
-    // label slipped at 8.2 of the 9 cm lift and a soap bar's at 6.7).
+    // label slipped at 8.2 of the 9 cm lift and a soap bar's at 6.7, so 4 of 6 held and
+    // the check sits on its bound: one more slip on these scenes fails it).
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(data.join("manifest.json")).unwrap())
             .unwrap();
