@@ -644,16 +644,18 @@ pub fn choose(
     };
     let (x, y) = (i % mw, i / mw);
     let rect = spec.rect_to_source(&grasp_at(maps, x, y, &cfg.decode));
-    let px_per_m = px_per_m_at(view, region, rect.x, rect.y);
     let rect = centre_across(
         &rect,
         region,
         silhouette,
         view.depth_m,
         (view.width, view.height),
-        px_per_m,
+        px_per_m_at(view, region, rect.x, rect.y),
         cfg,
     );
+    // The scale where the grasp now is: a grasp moved from a ball's side onto its top is
+    // nearer the camera.
+    let px_per_m = px_per_m_at(view, region, rect.x, rect.y);
     let sigma = cfg.decode.angle_sigma_px;
     let confidence =
         blur_at(&maps.cos2, mh, mw, sigma, x, y).hypot(blur_at(&maps.sin2, mh, mw, sigma, x, y));
