@@ -163,6 +163,15 @@ fn dataset_train_and_eval_end_to_end() {
         log["segments"][0]["options"]["pretrain_shapes"].as_u64(),
         Some(1)
     );
+    // Each run (the first and the resumed one) names its dataset.
+    for seg in 0..2 {
+        assert_eq!(
+            log["segments"][seg]["data"].as_str(),
+            data.to_str(),
+            "{}",
+            log["segments"]
+        );
+    }
     // Training takes the images in neither split (pcd0001, pcd0004, pcd0005) that have a
     // grasp (an object too wide for the gripper in every direction has none).
     let with_grasps = ["pcd0001", "pcd0004", "pcd0005"]

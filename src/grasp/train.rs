@@ -102,6 +102,12 @@ pub struct TrainLog {
 pub struct Segment {
     pub from_step: usize,
     pub options: TrainOptions,
+    /// The dataset and its training images in this run (absent in logs written before
+    /// segments recorded them: the top-level `data` names only the last run's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<PathBuf>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_images: Option<usize>,
 }
 
 pub fn log_path(weights: &Path) -> PathBuf {
@@ -275,6 +281,8 @@ pub fn train(
                 log.segments.push(Segment {
                     from_step: 0,
                     options: old.options,
+                    data: Some(old.data),
+                    train_images: Some(old.train_images),
                 });
             }
             eprintln!("resuming {} at step {}", out.display(), log.step);
@@ -288,6 +296,8 @@ pub fn train(
     log.segments.push(Segment {
         from_step: log.step,
         options: opts.clone(),
+        data: Some(data.to_path_buf()),
+        train_images: Some(samples.len()),
     });
     let mut opt = AdamW::new(
         varmap.all_vars(),
