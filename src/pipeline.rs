@@ -59,6 +59,10 @@ pub struct RgbdFrame {
     /// before the host is handed the frame. Kept out of the image acquisition the
     /// pipeline times; 0 from real and recorded devices.
     pub simulated_ms: f64,
+    /// Milliseconds a [`crate::session::Recorder`] wrapping the driver spent writing this
+    /// frame to its session: host work a plain pick does not do, kept out of the image
+    /// acquisition as `simulated_ms` is; 0 where nothing records.
+    pub recorded_ms: f64,
 }
 
 /// The near-eye images of one instant, ordered as the tracker calibration's eyes and
@@ -70,6 +74,8 @@ pub struct EyeFrame {
     /// Milliseconds the driver spent simulating the cameras for these images (the twin's
     /// rendering), as [`RgbdFrame::simulated_ms`]; 0 from real and recorded devices.
     pub simulated_ms: f64,
+    /// Milliseconds spent recording them, as [`RgbdFrame::recorded_ms`].
+    pub recorded_ms: f64,
 }
 
 /// A frame of the head's scene camera (the user's view), with the calibration a driver
@@ -263,6 +269,10 @@ pub struct Latency {
     /// stage above nor in the total. 0 on real and recorded devices.
     #[serde(default)]
     pub sensor_simulation: f64,
+    /// What a recorder (`record`, `pick --record`) spent writing the same frames to disk,
+    /// counted as `sensor_simulation` is and likewise in no stage; 0 where nothing records.
+    #[serde(default)]
+    pub recording: f64,
 }
 
 /// What the pipeline saw and decided in one pick.
@@ -582,13 +592,14 @@ impl<'m> Pipeline<'m> {
         let base_from_head = rig.base_from_head()?;
         let mut filter = FixationFilter::new(self.cfg.fixation.clone());
         let (mut frames, mut with_gaze) = (0usize, 0usize);
-        let (mut acq, mut sim, mut est) = (0.0, 0.0, 0.0);
+        let (mut acq, mut sim, mut rec, mut est) = (0.0, 0.0, 0.0, 0.0);
         let mut t0 = None;
         loop {
             let a = Instant::now();
             let frame = rig.eyes()?;
-            acq += driver_ms(a, frame.simulated_ms);
+            acq += driver_ms(a, frame.simulated_ms + frame.recorded_ms);
             sim += frame.simulated_ms;
+            rec += frame.recorded_ms;
             let start = *t0.get_or_insert(frame.time_s);
             frames += 1;
             let b = Instant::now();
@@ -610,6 +621,7 @@ impl<'m> Pipeline<'m> {
                 let times = Latency {
                     image_acquisition: acq / n,
                     sensor_simulation: sim / n,
+                    recording: rec / n,
                     gaze_estimation: est / n,
                     ..Latency::default()
                 };
@@ -709,6 +721,7 @@ impl<'m> Pipeline<'m> {
                 + gaze_estimation
                 + times.grasp_detection,
             sensor_simulation: eye_times.sensor_simulation + times.sensor_simulation,
+            recording: eye_times.recording + times.recording,
             ..times
         };
 
@@ -775,8 +788,9 @@ impl<'m> Pipeline<'m> {
         self.move_camera(rig, &close)?;
         let a = Instant::now();
         let frame = rig.rgbd()?;
-        times.image_acquisition += driver_ms(a, frame.simulated_ms);
+        times.image_acquisition += driver_ms(a, frame.simulated_ms + frame.recorded_ms);
         times.sensor_simulation += frame.simulated_ms;
+        times.recording += frame.recorded_ms;
         log.views += 1;
         let base_from_camera = self.base_from_camera(rig)?;
         observer.rgbd("grasp", &frame, &base_from_camera);

@@ -351,8 +351,9 @@ fn count_frames(events: &Path) -> Result<usize, DriverError> {
 
 impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
     fn rgbd(&mut self) -> Result<RgbdFrame, DriverError> {
-        let r = self.inner.rgbd();
-        if let Ok(f) = &r {
+        let mut r = self.inner.rgbd();
+        if let Ok(f) = &mut r {
+            let writing = std::time::Instant::now();
             self.frames += 1;
             let (rgb, depth) = (
                 format!("rgbd_{:06}.png", self.frames),
@@ -375,14 +376,16 @@ impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
                 intrinsics: f.intrinsics,
                 host_time_s: Some(self.start.elapsed().as_secs_f64()),
             });
+            f.recorded_ms += writing.elapsed().as_secs_f64() * 1e3;
             return r;
         }
         self.record("rgbd", r, |_| unreachable!("handled above"))
     }
 
     fn eyes(&mut self) -> Result<EyeFrame, DriverError> {
-        let r = self.inner.eyes();
-        if let Ok(f) = &r {
+        let mut r = self.inner.eyes();
+        if let Ok(f) = &mut r {
+            let writing = std::time::Instant::now();
             self.frames += 1;
             let mut images = Vec::new();
             for (k, g) in f.images.iter().enumerate() {
@@ -399,6 +402,7 @@ impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
                 time_s: f.time_s,
                 images,
             });
+            f.recorded_ms += writing.elapsed().as_secs_f64() * 1e3;
             return r;
         }
         self.record("eyes", r, |_| unreachable!("handled above"))
@@ -685,6 +689,7 @@ impl Replay {
             depth_m,
             intrinsics,
             simulated_ms: 0.0,
+            recorded_ms: 0.0,
         })
     }
 
@@ -706,6 +711,7 @@ impl Replay {
             images: out,
             time_s,
             simulated_ms: 0.0,
+            recorded_ms: 0.0,
         })
     }
 

@@ -67,6 +67,14 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     let sim = |log: &Value| log["latency"]["sensor_simulation"].as_f64();
     assert!(sim(&live).is_some_and(|ms| ms > 0.0), "{}", live["latency"]);
     assert_eq!(sim(&r["pick"]), Some(0.0), "{}", r["pick"]["latency"]);
+    // Writing the frames to the session is timed apart too; a replay writes nothing.
+    let recording = |log: &Value| log["latency"]["recording"].as_f64();
+    assert!(
+        recording(&live).is_some_and(|ms| ms > 0.0),
+        "{}",
+        live["latency"]
+    );
+    assert_eq!(recording(&r["pick"]), Some(0.0), "{}", r["pick"]["latency"]);
     assert!(r["pick"]["latency"]["total"].as_f64() > Some(0.0));
 
     // The same through a rig file whose devices all replay.

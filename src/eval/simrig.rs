@@ -139,6 +139,7 @@ impl Sensors for SimRig<'_> {
             depth_m: mm.iter().map(|&d| d as f32 / 1000.0).collect(),
             intrinsics: k,
             simulated_ms,
+            recorded_ms: 0.0,
         })
     }
 
@@ -178,6 +179,7 @@ impl Sensors for SimRig<'_> {
             images,
             time_s: t,
             simulated_ms,
+            recorded_ms: 0.0,
         })
     }
 

@@ -147,6 +147,7 @@ impl RgbdCamera for RealSense {
                 cy: k.ppy() as f64,
             },
             simulated_ms: 0.0,
+            recorded_ms: 0.0,
         })
     }
 }

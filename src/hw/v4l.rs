@@ -303,6 +303,7 @@ impl EyeCameras for V4lEyes {
             images,
             time_s: time_s.unwrap_or(0.0),
             simulated_ms: 0.0,
+            recorded_ms: 0.0,
         })
     }
 }
