@@ -350,7 +350,10 @@ pub enum AngleSource {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Choice {
     pub rect: GraspRect,
+    /// The smoothed quality at the map pixel that won, where the network put the grasp
+    /// (before [`centre_across`] moved it): the figure it was ranked by.
     pub quality: f32,
+    /// The attention there, and `score` = quality x attention.
     pub attention: f64,
     pub score: f64,
     /// Length of the predicted (cos 2θ, sin 2θ) at the grasp, in [0, ~1].
