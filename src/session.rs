@@ -390,11 +390,7 @@ impl<R: Sensors + ArmDriver> Sensors for Recorder<R> {
             let mut images = Vec::new();
             for (k, g) in f.images.iter().enumerate() {
                 let name = format!("eye_{:06}_{k}.png", self.frames);
-                let px: Vec<u8> = g
-                    .data
-                    .iter()
-                    .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
-                    .collect();
+                let px = g.to_u8();
                 self.write_png(&name, g.width, g.height, image::ColorType::L8, &px)?;
                 images.push(name);
             }

@@ -407,14 +407,8 @@ pub fn run(opts: &EyeEvalOptions, mut progress: impl FnMut(usize, usize)) -> Res
                     if let (Some(dir), false) = (&opts.failures, ok) {
                         let name = format!("frame{f:05}_cam{k}.png");
                         let g = &imgs[k];
-                        let rgba: Vec<u8> = g
-                            .data
-                            .iter()
-                            .flat_map(|&v| {
-                                let b = (v.clamp(0.0, 1.0) * 255.0).round() as u8;
-                                [b, b, b, 255]
-                            })
-                            .collect();
+                        let rgba: Vec<u8> =
+                            g.to_u8().into_iter().flat_map(|b| [b, b, b, 255]).collect();
                         crate::render::output::write_rgba(
                             &dir.join(&name),
                             g.width as u32,

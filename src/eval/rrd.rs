@@ -329,11 +329,7 @@ impl PickObserver for RrdLog {
             .set_duration_secs("eye_time", self.offset_s + frame.time_s);
         for (i, (img, o)) in frame.images.iter().zip(obs).enumerate() {
             let e = format!("{}/camera_{i}", paths::EYES);
-            let px: Vec<u8> = img
-                .data
-                .iter()
-                .map(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
-                .collect();
+            let px = img.to_u8();
             warn(self.rec.log(
                 format!("{e}/image"),
                 &rerun::Image::from_l8(px, [img.width as u32, img.height as u32]),

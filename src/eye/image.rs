@@ -66,6 +66,14 @@ impl Gray {
         })
     }
 
+    /// The 8-bit grey levels (as a camera gives them), clamped to [0, 255].
+    pub fn to_u8(&self) -> Vec<u8> {
+        self.data
+            .iter()
+            .map(|&v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+            .collect()
+    }
+
     /// Reads a PNG or JPEG (grey or colour, 8 or 16 bit) as grey.
     pub fn load(path: &Path) -> Result<Self, ImageError> {
         let img = image::open(path).map_err(|e| ImageError::Read {
@@ -509,6 +517,15 @@ mod tests {
     fn noise(w: usize, h: usize, seed: u64) -> Gray {
         let mut rng = Rng::new(seed);
         Gray::new(w, h, (0..w * h).map(|_| rng.f64() as f32).collect()).expect("size")
+    }
+
+    #[test]
+    fn eight_bit_levels_go_through_unchanged_and_out_of_range_values_clamp() {
+        let px: Vec<u8> = (0..32 * 32).map(|i| (i % 256) as u8).collect();
+        assert_eq!(Gray::from_u8(32, 32, &px).expect("size").to_u8(), px);
+        let mut g = Gray::zeros(2, 1);
+        g.data = vec![-0.2, 1.3];
+        assert_eq!(g.to_u8(), [0, 255]);
     }
 
     #[test]
