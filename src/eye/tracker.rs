@@ -562,12 +562,13 @@ impl FixationFilter {
     /// Adds the ray at time `t` (`None` for a blink or a lost frame); returns the
     /// fixation once one is confirmed.
     pub fn push(&mut self, t: f64, ray: Option<GazeRay>) -> Option<Fixation> {
-        let Some(ray) = ray else {
-            if self.last_seen_s.is_some_and(|s| t - s > self.cfg.max_gap_s) {
-                self.window.clear();
-            }
-            return None;
-        };
+        // A gap longer than `max_gap_s` since the last ray restarts the dwell, whether the
+        // frames between were pushed as `None` (blinks) or never came (a camera that
+        // dropped frames, a pause in reading them).
+        if self.last_seen_s.is_some_and(|s| t - s > self.cfg.max_gap_s) {
+            self.window.clear();
+        }
+        let ray = ray?;
         self.last_seen_s = Some(t);
         self.window.push((t, ray));
         let limit = self.cfg.dispersion_deg.to_radians();
@@ -794,6 +795,17 @@ mod tests {
         }
         assert!(f.push(0.8, None).is_none());
         assert!(f.push(0.9, Some(ray(0.0))).is_none());
+        // So does a long gap with no frames at all: rays from before a pause and one
+        // after it are not a dwell over the pause.
+        let mut f = FixationFilter::new(FixationConfig::default());
+        for i in 0..3 {
+            assert!(f.push(i as f64 / 30.0, Some(ray(0.0))).is_none());
+        }
+        assert!(f.push(2.0, Some(ray(0.0))).is_none());
+        let fix = (1..20)
+            .find_map(|i| f.push(2.0 + i as f64 / 30.0, Some(ray(0.0))))
+            .expect("a fixation after the pause");
+        assert!(fix.start_s >= 2.0, "{fix:?}");
     }
 
     #[test]

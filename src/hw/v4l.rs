@@ -7,7 +7,14 @@
 //! buffers. One [`EyeFrame`] is one frame of each near-eye camera, read in turn; its time
 //! is the first camera's driver timestamp.
 //!
-//! Untested here: no V4L2 device exists on the build machines (CI compiles this module).
+//! A read returns a frame taken just before it: the driver fills the stream's queued
+//! buffers while nothing reads them (during a calibration prompt's pause, say), so frames
+//! captured more than [`MAX_FRAME_AGE_S`] before the read (by the driver's monotonic
+//! timestamp) are dropped, as are frames the driver flags as corrupt, up to one set of
+//! buffers a read. A camera that sends nothing for [`READ_TIMEOUT`] is an error, not a hang.
+//!
+//! Untested here: no V4L2 device exists on the build machines (CI compiles this module and
+//! runs its unit tests, which cover the conversions and which frames are dropped).
 
 use super::{EyeCameras, SceneCamera};
 use crate::camera::Intrinsics;
@@ -26,11 +33,44 @@ const CID_EXPOSURE_AUTO: u32 = 0x009a_0901;
 const CID_EXPOSURE_ABSOLUTE: u32 = 0x009a_0902;
 /// `V4L2_EXPOSURE_MANUAL`.
 const EXPOSURE_MANUAL: i64 = 1;
+/// Memory-mapped buffers a stream cycles through.
+const BUFFERS: u32 = 4;
+/// A frame captured longer than this before the read that gets it is stale (a frame's
+/// age at a steady read is one frame period plus the transfer, under 0.1 s at 15 Hz).
+pub const MAX_FRAME_AGE_S: f64 = 0.1;
+/// How long a read waits for a frame.
+pub const READ_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
 
 struct Camera {
     path: String,
     stream: MmapStream<'static>,
     format: Format,
+    /// Off once every frame of a read looked stale: the driver's clock is not the
+    /// host's monotonic one after all, and frames are then taken as they come.
+    check_age: bool,
+}
+
+/// Why a dequeued frame is dropped: the driver flagged it corrupt, or it is stale
+/// ([`MAX_FRAME_AGE_S`]) by a monotonic timestamp (other clocks cannot be compared with
+/// the host's `now_s`).
+fn drop_reason(flags: v4l::buffer::Flags, capture_s: f64, now_s: f64) -> Option<&'static str> {
+    use v4l::buffer::Flags;
+    if flags.contains(Flags::ERROR) {
+        return Some("flagged corrupt");
+    }
+    let monotonic = (flags & Flags::TIMESTAMP_MASK) == Flags::TIMESTAMP_MONOTONIC;
+    (monotonic && now_s - capture_s > MAX_FRAME_AGE_S).then_some("stale")
+}
+
+/// The host's `CLOCK_MONOTONIC`, the clock of V4L2's monotonic timestamps.
+fn monotonic_now_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec for clock_gettime to write.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
 /// Four V4L2 cameras, eye 0 camera 0 first.
@@ -105,24 +145,53 @@ impl Camera {
             })
             .map_err(|err| dev_err(path, &format!("setting exposure {e}"), err))?;
         }
-        let stream = MmapStream::with_buffers(&dev, Type::VideoCapture, 4)
+        if format.fourcc == FourCC::new(b"YUYV") && format.width % 2 == 1 {
+            return Err(dev_err(
+                path,
+                "format",
+                format!("YUYV at an odd width ({})", format.width),
+            ));
+        }
+        let mut stream = MmapStream::with_buffers(&dev, Type::VideoCapture, BUFFERS)
             .map_err(|e| dev_err(path, "starting the stream", e))?;
+        stream.set_timeout(READ_TIMEOUT);
         Ok(Camera {
             path: path.to_owned(),
             stream,
             format,
+            check_age: true,
         })
     }
 
-    /// The next frame's bytes.
-    fn next(&mut self) -> Result<(&[u8], f64), DriverError> {
-        let (bytes, meta) = self
-            .stream
-            .next()
-            .map_err(|e| dev_err(&self.path, "reading a frame", e))?;
-        let used = (meta.bytesused as usize).min(bytes.len());
-        let t = meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6;
-        Ok((&bytes[..used], t))
+    /// The next usable frame's bytes and capture time (see the module's notes).
+    fn next(&mut self) -> Result<(Vec<u8>, f64), DriverError> {
+        let mut dropped = 0;
+        loop {
+            let (bytes, meta) = self
+                .stream
+                .next()
+                .map_err(|e| dev_err(&self.path, "reading a frame", e))?;
+            let t = meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6;
+            let now = if self.check_age { monotonic_now_s() } else { t };
+            if let Some(why) = drop_reason(meta.flags, t, now) {
+                dropped += 1;
+                if dropped <= BUFFERS {
+                    continue;
+                }
+                if why == "stale" {
+                    eprintln!(
+                        "eye camera {}: every frame older than {MAX_FRAME_AGE_S} s by the host's \
+                         clock; taking frames as they come",
+                        self.path
+                    );
+                    self.check_age = false;
+                } else {
+                    return Err(dev_err(&self.path, "reading a frame", why));
+                }
+            }
+            let used = (meta.bytesused as usize).min(bytes.len());
+            return Ok((bytes[..used].to_vec(), t));
+        }
     }
 }
 
@@ -177,7 +246,7 @@ impl SceneCamera for V4lScene {
         let format = self.camera.format;
         let path = self.camera.path.clone();
         let (bytes, _) = self.camera.next()?;
-        let rgb = to_rgb(&format, bytes, &path)?;
+        let rgb = to_rgb(&format, &bytes, &path)?;
         Ok(SceneFrame {
             width: format.width as usize,
             height: format.height as usize,
@@ -208,6 +277,13 @@ fn to_rgb(format: &Format, bytes: &[u8], path: &str) -> Result<Vec<u8>, DriverEr
             .flat_map(|y| bytes[y * stride..y * stride + 3 * w].iter().copied())
             .collect())
     } else if format.fourcc == FourCC::new(b"YUYV") {
+        if w % 2 == 1 {
+            return Err(dev_err(
+                path,
+                "frame",
+                format!("YUYV at an odd width ({w})"),
+            ));
+        }
         let stride = stride.max(2 * w);
         if h == 0 || bytes.len() < stride * (h - 1) + 2 * w {
             return short(stride);
@@ -253,7 +329,7 @@ fn to_luma(format: &Format, bytes: &[u8], path: &str) -> Result<Vec<u8>, DriverE
     let stride = (format.stride as usize).max(1);
     let luma: Vec<u8> = if format.fourcc == FourCC::new(b"GREY") {
         let stride = stride.max(w);
-        if bytes.len() < stride * (h - 1) + w {
+        if h == 0 || bytes.len() < stride * (h - 1) + w {
             return Err(dev_err(
                 path,
                 "frame",
@@ -297,7 +373,7 @@ impl EyeCameras for V4lEyes {
             let path = c.path.clone();
             let (bytes, t) = c.next()?;
             time_s.get_or_insert(t);
-            images.push(to_gray(&format, bytes, &path)?);
+            images.push(to_gray(&format, &bytes, &path)?);
         }
         Ok(EyeFrame {
             images,
@@ -336,6 +412,25 @@ mod tests {
     }
 
     #[test]
+    fn stale_and_corrupt_frames_are_dropped() {
+        use v4l::buffer::Flags;
+        let mono = Flags::TIMESTAMP_MONOTONIC | Flags::DONE;
+        // A frame a period old is taken; one queued through a 1.5 s pause is not.
+        assert_eq!(drop_reason(mono, 100.0 - 0.03, 100.0), None);
+        assert_eq!(drop_reason(mono, 98.5, 100.0), Some("stale"));
+        // A timestamp of another clock cannot be compared with the host's.
+        assert_eq!(drop_reason(Flags::TIMESTAMP_COPY, 3.0, 100.0), None);
+        assert_eq!(drop_reason(Flags::DONE, 3.0, 100.0), None);
+        assert_eq!(
+            drop_reason(mono | Flags::ERROR, 100.0, 100.0),
+            Some("flagged corrupt")
+        );
+        // The host's monotonic clock runs.
+        let (a, b) = (monotonic_now_s(), monotonic_now_s());
+        assert!(a > 0.0 && b >= a);
+    }
+
+    #[test]
     fn colour_frames_become_rgb() {
         let mut f = Format::new(2, 2, FourCC::new(b"RGB3"));
         f.stride = 7;
@@ -353,5 +448,9 @@ mod tests {
         }
         let e = to_rgb(&f, &yuyv[..6], "/dev/s").unwrap_err().to_string();
         assert!(e.contains("/dev/s") && e.contains("6 bytes"), "{e}");
+        // YUYV pairs pixels: an odd width has no chroma for its last pixel.
+        let odd = Format::new(3, 2, FourCC::new(b"YUYV"));
+        let e = to_rgb(&odd, &[128; 16], "/dev/s").unwrap_err().to_string();
+        assert!(e.contains("odd width (3)"), "{e}");
     }
 }
