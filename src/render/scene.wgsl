@@ -82,14 +82,24 @@ fn shadow_factor(world: vec3<f32>, n: vec3<f32>) -> f32 {
     if (uv.x < 0.0 || uv.x > 1.0 || uv.y < 0.0 || uv.y > 1.0 || ndc.z > 1.0) {
         return 1.0;
     }
-    let texel = 1.0 / vec2<f32>(textureDimensions(shadow_map));
-    var lit = 0.0;
-    for (var dy = -1; dy <= 1; dy++) {
-        for (var dx = -1; dx <= 1; dx++) {
-            lit += textureSampleCompareLevel(shadow_map, shadow_sampler,
-                uv + vec2<f32>(f32(dx), f32(dy)) * texel, ndc.z - frame.params.y);
-        }
-    }
+    // Nine bilinear comparison taps a texel apart (a 3x3 PCF) weigh the 4x4 texels
+    // around the point by (1 - f, 1, 1, f) along each axis, f the point's fraction
+    // between texels. Two bilinear taps an axis give the same weights: one between the
+    // first two texels, weighing 2 - f, one between the last two, weighing 1 + f. Four
+    // taps instead of nine, the same shadows to rounding.
+    let size = vec2<f32>(textureDimensions(shadow_map));
+    let s = uv * size - 0.5;
+    let i = floor(s);
+    let f = s - i;
+    let w0 = 2.0 - f;
+    let w1 = 1.0 + f;
+    let p0 = (i - 1.0 + 1.0 / w0 + 0.5) / size;
+    let p1 = (i + 1.0 + f / w1 + 0.5) / size;
+    let z = ndc.z - frame.params.y;
+    let lit = w0.x * w0.y * textureSampleCompareLevel(shadow_map, shadow_sampler, p0, z)
+        + w1.x * w0.y * textureSampleCompareLevel(shadow_map, shadow_sampler, vec2(p1.x, p0.y), z)
+        + w0.x * w1.y * textureSampleCompareLevel(shadow_map, shadow_sampler, vec2(p0.x, p1.y), z)
+        + w1.x * w1.y * textureSampleCompareLevel(shadow_map, shadow_sampler, p1, z);
     return lit / 9.0;
 }
 
