@@ -134,6 +134,27 @@ impl GraspFormerConfig {
         if self.patch_size == 0 || self.embed_dim == 0 || self.window_size == 0 {
             return Err("patch_size, embed_dim and window_size must be positive".into());
         }
+        // Bounds well above the largest preset (Swin-B), so that a mistyped size is an
+        // error here and not an allocation of gigabytes when the network is built.
+        for (field, value, max) in [
+            ("patch_size", self.patch_size, 32),
+            ("embed_dim", self.embed_dim, 512),
+            ("window_size", self.window_size, 32),
+            ("decoder_dim", self.decoder_dim, 1024),
+            ("head_dim", self.head_dim, 256),
+        ] {
+            if value > max {
+                return Err(format!("{field} {value} is over {max}"));
+            }
+        }
+        for i in 0..4 {
+            if self.depths[i] > 64 || self.num_heads[i] > 128 {
+                return Err(format!(
+                    "depths[{i}] = {} (at most 64) or num_heads[{i}] = {} (at most 128) too large",
+                    self.depths[i], self.num_heads[i]
+                ));
+            }
+        }
         for i in 0..4 {
             if self.num_heads[i] == 0 || !self.stage_dim(i).is_multiple_of(self.num_heads[i]) {
                 return Err(format!(
@@ -146,8 +167,24 @@ impl GraspFormerConfig {
                 return Err(format!("depths[{i}] must be at least 1"));
             }
         }
-        if self.mlp_ratio.is_nan() || self.mlp_ratio <= 0.0 {
-            return Err(format!("mlp_ratio {} must be positive", self.mlp_ratio));
+        if !(self.mlp_ratio > 0.0 && self.mlp_ratio <= 16.0) {
+            return Err(format!("mlp_ratio {} must be in (0, 16]", self.mlp_ratio));
+        }
+        // The blocks' weights, (4 + 2 * mlp_ratio) * C^2 each: Swin-B has about 90 million.
+        let weights: f64 = (0..4)
+            .map(|i| {
+                let c = self.stage_dim(i) as f64;
+                self.depths[i] as f64 * (4.0 + 2.0 * self.mlp_ratio) * c * c
+            })
+            .sum();
+        if weights > 500e6 {
+            return Err(format!(
+                "embed_dim {}, depths {:?} and mlp_ratio {} make {:.0} million weights (at most 500)",
+                self.embed_dim,
+                self.depths,
+                self.mlp_ratio,
+                weights / 1e6
+            ));
         }
         if !(self.input_scale.is_finite() && self.input_scale > 0.0) {
             return Err(format!("input_scale {} must be positive", self.input_scale));
@@ -181,5 +218,30 @@ mod tests {
             }
         }
         assert!(GraspFormerConfig::preset("huge", InputKind::Rgbd).is_none());
+    }
+
+    #[test]
+    fn sizes_that_would_take_gigabytes_are_refused_by_name() {
+        let ok = GraspFormerConfig::preset("nano", InputKind::Rgbd).unwrap();
+        type Set = fn(&mut GraspFormerConfig);
+        let cases: [(&str, Set); 7] = [
+            ("embed_dim", |c| c.embed_dim = 1 << 30),
+            ("window_size", |c| c.window_size = 100_000),
+            ("head_dim", |c| c.head_dim = 100_000_000),
+            ("decoder_dim", |c| c.decoder_dim = 100_000_000),
+            ("mlp_ratio", |c| c.mlp_ratio = 1e9),
+            ("depths[2]", |c| c.depths[2] = 1000),
+            ("embed_dim 512", |c| {
+                c.embed_dim = 512;
+                c.depths = [2, 2, 60, 2];
+                c.num_heads = [8, 8, 8, 8];
+            }),
+        ];
+        for (field, set) in cases {
+            let mut c = ok.clone();
+            set(&mut c);
+            let e = c.validate().unwrap_err();
+            assert!(e.contains(field), "{field}: {e}");
+        }
     }
 }
