@@ -493,6 +493,25 @@ pub fn read_header(dir: &Path) -> Result<SessionHeader, DriverError> {
             ),
         ));
     }
+    // A control period far from an arm's (Franka's 1 ms, the twin's 2 ms) would make the
+    // replayed motion's trajectories of billions of samples, or none.
+    if !(1e-4..=1.0).contains(&h.control_period_s) {
+        return Err(io_err(
+            "replay",
+            &p,
+            format!(
+                "control_period_s {} must be in [0.0001, 1] s",
+                h.control_period_s
+            ),
+        ));
+    }
+    if !(1..=32).contains(&h.dof) {
+        return Err(io_err(
+            "replay",
+            &p,
+            format!("dof {} must be in 1..=32", h.dof),
+        ));
+    }
     Ok(h)
 }
 

@@ -211,5 +211,19 @@ fn replay_of_a_folder_without_a_session_names_the_file() {
     )
     .unwrap();
     fails_with(&["replay", d.to_str().unwrap()], &["format `other`"]);
+    // A control period no arm has (its trajectories would have billions of samples).
+    for period in ["0.0", "1e-9", "-1", "1e300"] {
+        std::fs::write(
+            d.join("session.json"),
+            format!(
+                r#"{{"format":"gazegrasp-session","version":1,"dof":9,"control_period_s":{period}}}"#
+            ),
+        )
+        .unwrap();
+        fails_with(
+            &["replay", d.to_str().unwrap()],
+            &["session.json", "control_period_s"],
+        );
+    }
     let _ = std::fs::remove_dir_all(&d);
 }
