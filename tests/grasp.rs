@@ -114,6 +114,32 @@ fn dataset_train_and_eval_end_to_end() {
         err.contains("resuming") && err.contains("at step 2"),
         "{err}"
     );
+    // Weights with no log beside them are no checkpoint: --resume refuses to start
+    // afresh over them, and leaves them as they were.
+    let orphan = d.join("orphan.safetensors");
+    std::fs::copy(&model, &orphan).unwrap();
+    std::fs::copy(config_path(&model), config_path(&orphan)).unwrap();
+    let before = std::fs::read(&orphan).unwrap();
+    let (code, _, err) = gazegrasp(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        orphan.to_str().unwrap(),
+        "--steps",
+        "1",
+        "--batch",
+        "1",
+        "--size",
+        "64",
+        "--resume",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("orphan.safetensors") && err.contains("no log"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&orphan).unwrap(), before);
     let json = d.join("eval.json");
     let (code, out, err) = gazegrasp(&[
         "grasp-eval",
@@ -283,6 +309,24 @@ fn cli_rejects_bad_flags() {
     fails_with(
         &["grasp-dataset", "--out", o, "--images", "0"],
         &["--images 0"],
+    );
+    // A folder that already holds a dataset is not written over.
+    let taken = d.join("taken");
+    std::fs::create_dir_all(&taken).unwrap();
+    std::fs::write(taken.join("manifest.json"), "{\"images\": 12}").unwrap();
+    fails_with(
+        &[
+            "grasp-dataset",
+            "--out",
+            taken.to_str().unwrap(),
+            "--images",
+            "1",
+        ],
+        &["manifest.json", "already"],
+    );
+    assert_eq!(
+        std::fs::read_to_string(taken.join("manifest.json")).unwrap(),
+        "{\"images\": 12}"
     );
     fails_with(
         &["train", "--data", o, "--config", "huge"],

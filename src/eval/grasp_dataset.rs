@@ -440,6 +440,15 @@ fn subsample(v: Vec<GraspRect>, max: usize) -> Vec<GraspRect> {
 /// Renders and labels the dataset into `out`; returns the files written.
 pub fn generate(out: &Path, opts: &DatasetOptions) -> anyhow::Result<Vec<PathBuf>> {
     use anyhow::Context;
+    // Images written over another dataset's would leave a mix of the two, with one's
+    // manifest and splits.
+    let manifest = out.join("manifest.json");
+    anyhow::ensure!(
+        !manifest.exists(),
+        "{}: a dataset is already there ({}); choose another folder or remove it",
+        out.display(),
+        manifest.display()
+    );
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let lib = ObjectLibrary::builtin()?;
     let mut names: Vec<String> = lib

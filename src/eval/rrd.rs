@@ -114,6 +114,7 @@ impl RrdLog {
             path.display(),
             dir.display()
         );
+        anyhow::ensure!(!path.is_dir(), "{}: is a directory", path.display());
         let part = path.with_extension("rrd.part");
         let rec = rerun::RecordingStreamBuilder::new("gazegrasp")
             .save(&part)
@@ -138,8 +139,12 @@ impl RrdLog {
             .flush_blocking()
             .map_err(|e| anyhow::anyhow!("{}: {e}", self.part.display()))?;
         drop(self.rec);
-        std::fs::rename(&self.part, &self.path)
-            .with_context(|| format!("cannot move the recording to {}", self.path.display()))
+        let moved = std::fs::rename(&self.part, &self.path)
+            .with_context(|| format!("cannot move the recording to {}", self.path.display()));
+        if moved.is_err() {
+            let _ = std::fs::remove_file(&self.part);
+        }
+        moved
     }
 
     fn set_time(&self) {

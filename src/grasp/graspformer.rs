@@ -341,9 +341,18 @@ pub fn save(
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| werr(dir, e.to_string()))?;
     }
+    if path.is_dir() {
+        return Err(werr(path, "is a directory".into()));
+    }
     let tmp = path.with_extension("safetensors.tmp");
-    varmap.save(&tmp).map_err(|e| werr(&tmp, e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| werr(path, e.to_string()))?;
+    let saved = varmap
+        .save(&tmp)
+        .map_err(|e| werr(&tmp, e.to_string()))
+        .and_then(|_| std::fs::rename(&tmp, path).map_err(|e| werr(path, e.to_string())));
+    if saved.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    saved?;
     let json = serde_json::to_string_pretty(config).map_err(|e| werr(path, e.to_string()))?;
     crate::io::write_atomic(&config_path(path), json.as_bytes())
         .map_err(|e| werr(&config_path(path), e.to_string()))?;

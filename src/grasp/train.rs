@@ -194,6 +194,7 @@ pub fn train(
     mut progress: impl FnMut(&LogRow, usize),
 ) -> anyhow::Result<TrainLog> {
     use anyhow::Context;
+    anyhow::ensure!(!out.is_dir(), "--out {}: is a directory", out.display());
     let ds = Dataset::open(data)?;
     let held: std::collections::HashSet<&str> = ds
         .splits
@@ -286,6 +287,15 @@ pub fn train(
                 });
             }
             eprintln!("resuming {} at step {}", out.display(), log.step);
+        } else if out.exists() {
+            // Weights with no log are not a checkpoint of this command: starting afresh
+            // would overwrite them.
+            anyhow::bail!(
+                "--resume: {} has no log {} beside it, so it is no checkpoint to resume; \
+                 move it away, or train without --resume to overwrite it",
+                out.display(),
+                lp.display()
+            );
         } else {
             eprintln!(
                 "--resume: no checkpoint at {}, starting afresh",
