@@ -306,6 +306,24 @@ enum Command {
     },
 }
 
+/// The `--json` report file a command writes, if it was given one.
+fn json_output(c: &Command) -> Option<&Path> {
+    match c {
+        Command::Replay { json, .. }
+        | Command::Pick { json, .. }
+        | Command::ScriptedPick { json, .. }
+        | Command::Pupil { json, .. }
+        | Command::EyeEval { json, .. }
+        | Command::GraspEval { json, .. } => json.as_deref(),
+        Command::Bench { what } => match what {
+            BenchWhat::Physics { json, .. }
+            | BenchWhat::Render { json, .. }
+            | BenchWhat::Grasp { json, .. } => json.as_deref(),
+        },
+        _ => None,
+    }
+}
+
 #[derive(Subcommand, Debug)]
 enum BenchWhat {
     /// Real-time factor of the physics with the arm moving.
@@ -383,6 +401,10 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             return Ok(ExitCode::from(code));
         }
     };
+    // A report file that cannot be written is an error now, not after the run.
+    if let Some(p) = json_output(&cli.command) {
+        crate::io::check_writable_file(p).map_err(|e| anyhow::anyhow!("--json {e}"))?;
+    }
     match cli.command {
         Command::Demo {
             out,
@@ -419,6 +441,9 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             let shard = Shard::resolve(shard_index, shard_count, |k| std::env::var(k).ok())?;
             if trials == 0 {
                 bail!("--trials 0: nothing to run");
+            }
+            if trials > 10_000 {
+                bail!("--trials {trials}: at most 10000 per object");
             }
             let scene = match scene {
                 Some(p) => Scene::load(&p, None)?,
@@ -695,6 +720,9 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             if batch == 0 || steps == 0 {
                 bail!("--batch and --steps must be at least 1");
             }
+            if batch > 1024 {
+                bail!("--batch {batch}: at most 1024");
+            }
             if !(lr > 0.0 && lr < 1.0) {
                 bail!("--lr {lr}: must be in (0, 1)");
             }
@@ -820,6 +848,9 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             check_output(json.as_deref())?;
             if frames == 0 {
                 bail!("--frames 0: nothing to evaluate");
+            }
+            if frames > 1_000_000 {
+                bail!("--frames {frames}: at most 1000000");
             }
             let opts = crate::eval::eye_eval::EyeEvalOptions {
                 frames,

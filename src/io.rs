@@ -11,6 +11,40 @@ pub struct WriteError {
     pub source: std::io::Error,
 }
 
+/// Checks, before a long run, that [`write_atomic`] will be able to write `path`: it is no
+/// directory, and a file can be made beside it (one is made and removed).
+pub fn check_writable_file(path: &Path) -> Result<(), WriteError> {
+    let err = |why: &str| WriteError {
+        path: path.to_owned(),
+        source: std::io::Error::other(why.to_owned()),
+    };
+    if path.is_dir() {
+        return Err(err("is a directory"));
+    }
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        return Err(err(&format!(
+            "the directory {} does not exist",
+            dir.display()
+        )));
+    }
+    let name = path.file_name().ok_or_else(|| err("not a file name"))?;
+    let probe = dir.join(format!(
+        ".{}.{}.probe",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    std::fs::File::create(&probe).map_err(|source| WriteError {
+        path: path.to_owned(),
+        source,
+    })?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
+}
+
 /// Writes `bytes` to `path` atomically.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     let err = |source| WriteError {
@@ -54,6 +88,26 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), Wri
     write_atomic(path, text.as_bytes())
 }
 
+/// The dotted path and value of the first NaN or infinite float in `v`.
+pub fn first_non_finite(v: &toml::Value, at: String) -> Option<(String, f64)> {
+    match v {
+        toml::Value::Float(f) if !f.is_finite() => Some((at, *f)),
+        toml::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| first_non_finite(x, format!("{at}[{i}]"))),
+        toml::Value::Table(t) => t.iter().find_map(|(k, x)| {
+            let field = if at.is_empty() {
+                k.clone()
+            } else {
+                format!("{at}.{k}")
+            };
+            first_non_finite(x, field)
+        }),
+        _ => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -72,6 +126,14 @@ mod tests {
         assert_eq!(std::fs::read_dir(&dir).expect("list").count(), 1);
         let e = write_json(&dir.join("missing/b.json"), &1).expect_err("no such dir");
         assert!(e.to_string().contains("missing/b.json"));
+        // The check before a run: a writable place passes and leaves nothing; a folder,
+        // or a file in a folder that is not there, does not.
+        check_writable_file(&dir.join("c.json")).expect("writable");
+        assert_eq!(std::fs::read_dir(&dir).expect("list").count(), 1);
+        let e = check_writable_file(&dir).expect_err("a directory");
+        assert!(e.to_string().contains("is a directory"), "{e}");
+        let e = check_writable_file(&dir.join("missing/c.json")).expect_err("no such dir");
+        assert!(e.to_string().contains("missing") && e.to_string().contains("does not exist"));
         std::fs::remove_dir_all(&dir).expect("cleanup");
     }
 }
