@@ -133,7 +133,8 @@ fn pupil_command_reads_files_and_rejects_bad_ones() {
         .expect("png");
     let o = run(&["pupil", tiny.to_str().expect("utf8")]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("8x8"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("8x8") && err.contains("tiny.png"), "{err}");
 }
 
 /// Fuzz-style: many images of random sizes and contents never panic; black, white, flat

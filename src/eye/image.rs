@@ -81,7 +81,12 @@ impl Gray {
             message: e.to_string(),
         })?;
         let g = img.to_luma32f();
-        Self::new(g.width() as usize, g.height() as usize, g.into_raw())
+        Self::new(g.width() as usize, g.height() as usize, g.into_raw()).map_err(|e| {
+            ImageError::Read {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            }
+        })
     }
 
     #[inline]
