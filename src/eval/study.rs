@@ -779,7 +779,8 @@ fn place_spot(scene: &Scene, world: &SimWorld, target: usize, seed: u64) -> Opti
     })
 }
 
-/// Rows of a `results.jsonl`; a torn last line (an interrupted write) is dropped.
+/// Rows of a `results.jsonl`; a torn last line (an interrupted write) is dropped, with a
+/// warning.
 pub fn read_rows(path: &Path) -> Result<Vec<TrialRow>> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
@@ -791,7 +792,14 @@ pub fn read_rows(path: &Path) -> Result<Vec<TrialRow>> {
     for (i, l) in lines.iter().enumerate() {
         match serde_json::from_str::<TrialRow>(l) {
             Ok(r) => rows.push(r),
-            Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => break,
+            Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => {
+                eprintln!(
+                    "warning: {}:{}: a torn last row (an interrupted write), left out",
+                    path.display(),
+                    i + 1
+                );
+                break;
+            }
             Err(e) => bail!("{}:{}: not a trial row: {e}", path.display(), i + 1),
         }
     }
@@ -1224,7 +1232,21 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Report> {
                     );
                 }
             }
-            rows.entry(r.trial).or_insert(r);
+            match rows.entry(r.trial) {
+                std::collections::btree_map::Entry::Vacant(v) => {
+                    v.insert(r);
+                }
+                std::collections::btree_map::Entry::Occupied(o) => {
+                    let same = serde_json::to_value(o.get()).ok() == serde_json::to_value(&r).ok();
+                    if !same {
+                        eprintln!(
+                            "warning: trial {} of {} differs from the row read first; the first is kept",
+                            r.trial,
+                            p.display()
+                        );
+                    }
+                }
+            }
         }
         if base.is_none() {
             let rp = d.join("report.json");
