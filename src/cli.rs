@@ -1188,10 +1188,14 @@ fn open_headset(
     };
     let (eyes, targets): (Box<dyn EyeCameras>, Box<dyn TargetDisplay>) = match &plan.eyes {
         EyesPlan::Replay => (Box::new(replayed()), Box::new(replayed())),
-        EyesPlan::Hardware(e) => (
-            open_v4l_eyes(e).with_context(|| at("[eyes] devices"))?,
-            Box::new(PromptTargets { settle_s: 1.5 }),
-        ),
+        EyesPlan::Hardware(e) => {
+            eye_sizes_match(&head_rig()?, e.width, e.height)
+                .map_err(|m| anyhow::anyhow!(at(&m)))?;
+            (
+                open_v4l_eyes(e).with_context(|| at("[eyes] devices"))?,
+                Box::new(PromptTargets { settle_s: 1.5 }),
+            )
+        }
     };
     let head: Option<Box<dyn HeadPose>> = match &plan.head {
         HeadPlan::Sim => None,
@@ -1234,6 +1238,29 @@ fn open_headset(
         scene,
         targets,
     })
+}
+
+/// The tracker's near-eye camera models come from the head rig, so the cameras must
+/// stream the size they were modelled at.
+fn eye_sizes_match(
+    rig: &crate::render::rig::Rig,
+    width: u32,
+    height: u32,
+) -> std::result::Result<(), String> {
+    for (_, _, cams) in &rig.eyes {
+        for (name, c) in cams {
+            let k = c.intrinsics;
+            if (k.width, k.height) != (width, height) {
+                return Err(format!(
+                    "[eyes] width, height: the cameras stream {width}x{height} but the head rig's \
+                     `{name}` is modelled at {}x{}; give [calibration] head_rig a head rig of \
+                     that size",
+                    k.width, k.height
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(feature = "v4l")]
@@ -1555,4 +1582,20 @@ fn print_table(r: &ScriptedReport) {
         );
     }
     println!("succeeded {}/{}", r.succeeded, r.total);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eye_cameras_must_stream_the_size_the_head_rig_models() {
+        let rig = crate::render::rig::Rig::default_rig().expect("built in");
+        assert!(eye_sizes_match(&rig, 400, 400).is_ok());
+        let e = eye_sizes_match(&rig, 192, 192).unwrap_err();
+        assert!(
+            e.contains("192x192") && e.contains("400x400") && e.contains("left_nasal"),
+            "{e}"
+        );
+    }
 }

@@ -432,7 +432,14 @@ impl RigFile {
                     format!("{a:?}: expected x, y, z and a unit quaternion qw, qx, qy, qz"),
                 ));
             }
-            Ok(crate::session::pose_from(&a))
+            // Normalised: a hand-typed quaternion within the tolerance above would scale
+            // every vector it turns by its squared length.
+            Ok(Pose::from_parts(
+                nalgebra::Translation3::new(a[0], a[1], a[2]),
+                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                    a[3], a[4], a[5], a[6],
+                )),
+            ))
         };
         // The user's side: eyes hardware or replay.
         let eyes_plan = if eyes == K::Hardware {

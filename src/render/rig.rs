@@ -124,9 +124,37 @@ impl Rig {
             || sc.height > 8192
         {
             return Err(bad(format!(
-                "scene_camera: hfov_deg {} must be in [10, 170] and the size in 1..=8192 px",
-                sc.hfov_deg
+                "scene_camera: hfov_deg {} must be in [10, 170] and the size ({}x{}) in 1..=8192 px",
+                sc.hfov_deg, sc.width, sc.height
             )));
+        }
+        // The tracker pairs each eye's two cameras (its images 2i and 2i + 1), and the
+        // binocular gaze takes a left and a right eye.
+        if file.eyes.is_empty() || file.eyes.len() > 2 {
+            return Err(bad(format!(
+                "eyes: one or two eyes, got {}",
+                file.eyes.len()
+            )));
+        }
+        if file.eyes.len() == 2 && file.eyes[0].side == file.eyes[1].side {
+            return Err(bad(format!(
+                "eyes: both eyes are on the {:?} side",
+                file.eyes[0].side
+            )));
+        }
+        for (ei, e) in file.eyes.iter().enumerate() {
+            if e.cameras.len() != 2 {
+                return Err(bad(format!(
+                    "eyes[{ei}]: needs exactly two cameras (the tracker's two views of the eye), got {}",
+                    e.cameras.len()
+                )));
+            }
+            if e.cameras[0].name == e.cameras[1].name {
+                return Err(bad(format!(
+                    "eyes[{ei}]: both cameras are named `{}`",
+                    e.cameras[0].name
+                )));
+            }
         }
         // Optical frame: z along head x, pitched down; x to the head's right.
         let head_from_optical =
@@ -302,5 +330,37 @@ mod tests {
         );
         let e = Rig::from_str(&away, Path::new("r.toml")).expect_err("away");
         assert!(e.to_string().contains("away from the eye"), "{e}");
+    }
+
+    #[test]
+    fn eyes_need_two_cameras_each_and_a_side_each() {
+        let parse = |text: &str| {
+            Rig::from_str(text, Path::new("r.toml"))
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default()
+        };
+        // A third camera on the left eye (a copy of its second).
+        let i = DEFAULT_RIG
+            .find("[[eyes.cameras]]\nname = \"left_temporal\"")
+            .expect("left_temporal");
+        let j = DEFAULT_RIG
+            .find("[[eyes]]\nside = \"right\"")
+            .expect("right eye");
+        let three = format!(
+            "{}{}{}",
+            &DEFAULT_RIG[..j],
+            DEFAULT_RIG[i..j].replace("left_temporal", "left_third"),
+            &DEFAULT_RIG[j..]
+        );
+        let e = parse(&three);
+        assert!(
+            e.contains("eyes[0]") && e.contains("exactly two cameras") && e.contains("got 3"),
+            "{e}"
+        );
+        let e = parse(&DEFAULT_RIG.replace("side = \"right\"", "side = \"left\""));
+        assert!(e.contains("both eyes are on the Left side"), "{e}");
+        let e = parse(&DEFAULT_RIG.replace("\"left_temporal\"", "\"left_nasal\""));
+        assert!(e.contains("both cameras are named `left_nasal`"), "{e}");
     }
 }
