@@ -364,8 +364,15 @@ fn filled_at(img: &Gray, fills: &[Fill], x: usize, y: usize) -> f32 {
         .map_or(img.at(x, y), |f| f.value)
 }
 
+/// At most this many glints are kept from one image, those that stand out most (in the
+/// order found): an eye shows one a LED (four here) and a stray one or two; an image of
+/// hundreds (a checkerboard, salt noise) is no eye, and each glint is filled in and
+/// matched to the LEDs.
+pub const MAX_GLINTS: usize = 16;
+
 /// Bright, small blobs (glint candidates, with sub-pixel centroids) in `img`, whose
-/// values have the moments `m` and whose rows have the largest values `row_max`.
+/// values have the moments `m` and whose rows have the largest values `row_max`; at most
+/// [`MAX_GLINTS`].
 fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
     if m.mean.is_nan() {
         return Vec::new();
@@ -435,15 +442,28 @@ fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
             let (cx, cy) = (sx / sw, sy / sw);
             if let Some((peak, bg)) = standing_out(img, cx, cy, area, 0.2) {
                 let (x, y) = refine_glint(img, cx, cy, area, peak, bg);
-                out.push(GlintObs {
-                    x,
-                    y,
-                    area_px: area,
-                });
+                out.push((
+                    GlintObs {
+                        x,
+                        y,
+                        area_px: area,
+                    },
+                    peak - bg,
+                ));
             }
         }
     }
-    out
+    if out.len() > MAX_GLINTS {
+        let mut by_contrast: Vec<usize> = (0..out.len()).collect();
+        by_contrast.sort_by(|&a, &b| out[b].1.total_cmp(&out[a].1).then(a.cmp(&b)));
+        let mut keep = vec![false; out.len()];
+        for &i in &by_contrast[..MAX_GLINTS] {
+            keep[i] = true;
+        }
+        let mut k = keep.into_iter();
+        out.retain(|_| k.next().unwrap_or(false));
+    }
+    out.into_iter().map(|(g, _)| g).collect()
 }
 
 /// A glint's sub-pixel centre: the blob found above the bright threshold holds only
@@ -1735,6 +1755,33 @@ mod tests {
         for v in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e30, -1e30] {
             let _ = round_f32(v);
         }
+    }
+
+    #[test]
+    fn an_image_of_hundreds_of_bright_dots_keeps_the_glints_that_stand_out_most() {
+        // 2 500 dots (a checkerboard or salt noise before the eye): each was filled in and
+        // looked up under every other's fill, seconds an image.
+        let (w, h) = (400, 400);
+        let mut img = Gray::zeros(w, h);
+        img.data.iter_mut().for_each(|v| *v = 0.2);
+        for gy in (4..h - 4).step_by(8) {
+            for gx in (4..w - 4).step_by(8) {
+                // The dots on one row a little brighter than the others' surround.
+                let peak = if gy == 204 { 1.0 } else { 0.8 };
+                for y in gy - 1..=gy + 1 {
+                    for x in gx - 1..=gx + 1 {
+                        img.data[y * w + x] = peak;
+                    }
+                }
+            }
+        }
+        let (_, m, rows) = img.downscale_with_moments_rows(PupilConfig::default().coarse_scale);
+        let g = glints(&img, &m, &rows);
+        assert_eq!(g.len(), MAX_GLINTS);
+        assert!(g.iter().all(|o| (o.y - 204.0).abs() < 0.5), "{g:?}");
+        assert!(g.windows(2).all(|p| p[0].x < p[1].x), "in the order found");
+        let obs = detect(&img, &PupilConfig::default());
+        assert!(obs.glints.len() <= MAX_GLINTS);
     }
 
     #[test]
