@@ -47,8 +47,10 @@ pub struct FrankaConfig {
     /// Rate of the set-points the motion code sends (Hz); the 1 kHz loop interpolates.
     #[serde(default = "default_rate")]
     pub command_rate_hz: f64,
-    /// Grasp tolerance of the hand: a grasp succeeds if the fingers stop within this of
-    /// the commanded width, inwards or outwards (m).
+    /// Outer grasp tolerance of the hand (m). The grasp closes towards width 0 (inner
+    /// tolerance 0), so the hand reports it grasped wherever the fingers stop between 0
+    /// and this: with the default, the hand's full stroke, any stop. The pipeline does not
+    /// read that flag; the pick's success is the lift.
     #[serde(default = "default_epsilon")]
     pub grasp_epsilon_m: f64,
 }
@@ -62,6 +64,18 @@ fn default_true() -> bool {
 fn default_rate() -> f64 {
     100.0
 }
+/// `host` without a `:port` after it: `a.b.c.d:p` and `[v6]:p` lose the port (and the
+/// brackets), a bare IPv6 address keeps its colons.
+fn host_without_port(host: &str) -> &str {
+    if let Some(rest) = host.strip_prefix('[') {
+        return rest.split(']').next().unwrap_or(rest);
+    }
+    match host.rsplit_once(':') {
+        Some((a, port)) if !a.contains(':') && port.parse::<u16>().is_ok() => a,
+        _ => host,
+    }
+}
+
 fn default_epsilon() -> f64 {
     0.08
 }
@@ -225,12 +239,7 @@ impl FrankaArm {
         let gripper = if config.gripper {
             let host = config.gripper_host.clone().unwrap_or_else(|| {
                 // The hand answers on the robot's host.
-                config
-                    .host
-                    .split(':')
-                    .next()
-                    .unwrap_or(&config.host)
-                    .to_owned()
+                host_without_port(&config.host).to_owned()
             });
             let g = Gripper::new(&host).map_err(|e| DriverError::Device {
                 device: format!("franka hand at {host}"),
@@ -411,5 +420,24 @@ impl ArmDriver for FrankaArm {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_hands_host_is_the_robots_without_its_port() {
+        for (host, hand) in [
+            ("172.16.0.2", "172.16.0.2"),
+            ("172.16.0.2:1337", "172.16.0.2"),
+            ("robot.lab", "robot.lab"),
+            ("fe80::1", "fe80::1"),
+            ("[fe80::1]:1337", "fe80::1"),
+            ("[fe80::1]", "fe80::1"),
+        ] {
+            assert_eq!(host_without_port(host), hand, "{host}");
+        }
     }
 }
