@@ -570,9 +570,8 @@ impl<'m> Pipeline<'m> {
             for u in (0..f.width).step_by(s) {
                 let d = f.depth_m[v * f.width + u];
                 if d > 0.0 && d.is_finite() {
-                    let p = f
-                        .intrinsics
-                        .deproject(u as f64 + 0.5, v as f64 + 0.5, d as f64);
+                    // Pixel (u, v)'s centre is at (u, v) in OpenCV's convention.
+                    let p = f.intrinsics.deproject(u as f64, v as f64, d as f64);
                     out.push(base_from_camera * p);
                 }
             }
