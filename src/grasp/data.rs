@@ -315,6 +315,15 @@ pub fn read_jacquard_grasps(path: &Path) -> Result<Vec<GraspRect>, DataError> {
                 reason: format!("expected 5 fields, found {}", v.len()),
             });
         }
+        if !v.iter().all(|x| x.is_finite()) || v[3] <= 0.0 || v[4] <= 0.0 {
+            return Err(DataError::Line {
+                path: path.to_path_buf(),
+                line: i + 1,
+                reason: format!(
+                    "`{line}`: the numbers must be finite, the opening and the jaw positive"
+                ),
+            });
+        }
         out.push(GraspRect::new(v[0], v[1], -v[2].to_radians(), v[3], v[4]));
     }
     Ok(out)
@@ -696,6 +705,14 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("a_grasps.txt:1"));
+        for bad in ["1;2;3;0;5", "1;2;3;4;-1", "NaN;2;3;4;5", "1;2;inf;4;5"] {
+            std::fs::write(&j, format!("1;2;3;4;5\n{bad}\n")).unwrap();
+            let e = read_jacquard_grasps(&j).unwrap_err().to_string();
+            assert!(
+                e.contains("a_grasps.txt:2") && e.contains("finite"),
+                "{bad}: {e}"
+            );
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
