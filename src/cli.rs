@@ -584,8 +584,8 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
         } => {
             check_output(json.as_deref())?;
             let sim = sim_config(physics_hz)?;
-            if threads == 0 {
-                bail!("--threads must be at least 1");
+            if threads == 0 || threads > 256 {
+                bail!("--threads {threads}: must be between 1 and 256");
             }
             let scene = load_scene(scene.as_deref(), seed)?;
             for n in &objects {

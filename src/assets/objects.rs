@@ -426,9 +426,10 @@ fn generate(
         }
         ShapeDef::Extrusion { outline, height } => {
             let h = positive(&format!("{field}.height"), *height)?;
-            if outline.len() < 3 {
+            // The decomposition's time grows as the cube of the points (5000 took minutes).
+            if !(3..=256).contains(&outline.len()) {
                 return Err(format!(
-                    "{field}.outline: needs at least 3 points, got {}",
+                    "{field}.outline: needs 3 to 256 points, got {}",
                     outline.len()
                 ));
             }
@@ -465,8 +466,11 @@ fn generate(
                     "{field}: a compound cannot contain another compound"
                 ));
             }
-            if list.is_empty() {
-                return Err(format!("{field}.parts: needs at least one part"));
+            if list.is_empty() || list.len() > 64 {
+                return Err(format!(
+                    "{field}.parts: needs 1 to 64 parts, got {}",
+                    list.len()
+                ));
             }
             for (i, p) in list.iter().enumerate() {
                 let r = p.rpy_deg.map(f64::to_radians);
