@@ -627,8 +627,21 @@ impl Replay {
         }
     }
 
-    fn frame(&self, name: &str) -> PathBuf {
-        self.dir.join("frames").join(name)
+    /// A recorded frame's file: a plain name inside `frames/` (a recording that names a
+    /// path elsewhere, `../x` or `/x`, is refused, not read).
+    fn frame(&self, name: &str) -> Result<PathBuf, DriverError> {
+        let plain = matches!(
+            Path::new(name).components().collect::<Vec<_>>()[..],
+            [std::path::Component::Normal(_)]
+        );
+        if !plain {
+            return Err(io_err(
+                "replay",
+                &self.dir.join("events.jsonl"),
+                format!("frame `{name}` is not a file name inside frames/"),
+            ));
+        }
+        Ok(self.dir.join("frames").join(name))
     }
 
     fn check_same(&self, what: &str, got: &[f64], recorded: &[f64]) -> Result<(), DriverError> {
@@ -648,7 +661,7 @@ impl Replay {
     }
 
     fn rgb_png(&self, name: &str, size: (u32, u32)) -> Result<Vec<u8>, DriverError> {
-        let p = self.frame(name);
+        let p = self.frame(name)?;
         let img = image::open(&p)
             .map_err(|e| io_err("replay", &p, e))?
             .to_rgb8();
@@ -680,7 +693,7 @@ impl Replay {
         };
         let rgb = self.rgb_png(&rgb, (intrinsics.width, intrinsics.height))?;
         let (w, h) = (intrinsics.width as usize, intrinsics.height as usize);
-        let dp = self.frame(&depth);
+        let dp = self.frame(&depth)?;
         let bytes = std::fs::read(&dp).map_err(|e| io_err("replay", &dp, e))?;
         if bytes.len() != w * h * 4 {
             return Err(io_err(
@@ -714,7 +727,7 @@ impl Replay {
         };
         let mut out = Vec::with_capacity(images.len());
         for name in images {
-            let p = self.frame(&name);
+            let p = self.frame(&name)?;
             let img = image::open(&p)
                 .map_err(|e| io_err("replay", &p, e))?
                 .to_luma8();
@@ -903,5 +916,38 @@ impl ArmDriver for Replay {
 
     fn tick(&mut self) -> Result<(), DriverError> {
         self.next("tick").map(|_| ())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recording_naming_a_frame_outside_its_folder_is_refused() {
+        let dir = std::env::temp_dir().join(format!("gg-session-paths-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("frames")).expect("dir");
+        std::fs::write(
+            dir.join("session.json"),
+            format!(
+                r#"{{"format":"{FORMAT}","version":{VERSION},"dof":9,"control_period_s":0.002}}"#
+            ),
+        )
+        .expect("header");
+        for name in ["../secret.png", "/etc/passwd", "a/b.png"] {
+            let event = Event::Eyes {
+                time_s: 0.0,
+                images: vec![name.into()],
+            };
+            std::fs::write(
+                dir.join("events.jsonl"),
+                serde_json::to_string(&event).expect("json") + "\n",
+            )
+            .expect("events");
+            let mut r = Replay::open(&dir).expect("opens");
+            let e = r.eyes().expect_err("refused").to_string();
+            assert!(e.contains("not a file name inside frames/"), "{name}: {e}");
+        }
+        std::fs::remove_dir_all(&dir).expect("cleanup");
     }
 }
