@@ -447,7 +447,12 @@ impl StudyContext {
     /// Runs one trial.
     pub fn run(&mut self, spec: &TrialSpec) -> Result<TrialRow> {
         let calib = self.calibrate()?.clone();
-        let scene = trial_scene(&self.scene, spec, self.opts.distractors)?;
+        let scene = trial_scene(&self.scene, spec, self.opts.distractors).with_context(|| {
+            format!(
+                "trial {} with --distractors {}",
+                spec.id, self.opts.distractors
+            )
+        })?;
         let names: Vec<String> = scene.objects.iter().map(|o| o.def.name.clone()).collect();
         let world = settled_world(&scene, &self.robot, &self.sim)?;
         let target = 0usize;
