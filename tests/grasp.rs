@@ -140,6 +140,29 @@ fn dataset_train_and_eval_end_to_end() {
         "{err}"
     );
     assert_eq!(std::fs::read(&orphan).unwrap(), before);
+    // Resuming with another network names what differs.
+    let (code, _, err) = gazegrasp(&[
+        "train",
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        m,
+        "--steps",
+        "4",
+        "--batch",
+        "1",
+        "--size",
+        "64",
+        "--config",
+        "nano",
+        "--resume",
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("differs from --config nano")
+            && err.contains("embed_dim 48 there, 16 asked"),
+        "{err}"
+    );
     let json = d.join("eval.json");
     let (code, out, err) = gazegrasp(&[
         "grasp-eval",

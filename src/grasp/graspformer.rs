@@ -312,9 +312,12 @@ pub fn load_config(weights: &Path) -> std::result::Result<GraspFormerConfig, Mod
         });
     }
     let cpath = config_path(weights);
-    let text = std::fs::read_to_string(&cpath).map_err(|e| ModelError::Missing {
+    let text = std::fs::read_to_string(&cpath).map_err(|e| ModelError::Corrupt {
         path: cpath.clone(),
-        make: format!("{make} (reading it failed: {e})"),
+        reason: format!(
+            "the config beside {} cannot be read ({e}); weights come with their NAME.json",
+            weights.display()
+        ),
     })?;
     let config: GraspFormerConfig =
         serde_json::from_str(&text).map_err(|e| ModelError::Corrupt {

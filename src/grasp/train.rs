@@ -259,13 +259,23 @@ pub fn train(
             let mut saved = super::graspformer::load_config(out)?;
             // A resumed run may take other crops; the model records the last.
             saved.crop_px = config.crop_px;
-            anyhow::ensure!(
-                &saved == config,
-                "{}: the checkpoint's config ({}) differs from --config {}",
-                config_path(out).display(),
-                saved.name,
-                config.name
-            );
+            if &saved != config {
+                let (a, b) = (serde_json::to_value(&saved)?, serde_json::to_value(config)?);
+                let differ: Vec<String> = a
+                    .as_object()
+                    .into_iter()
+                    .flatten()
+                    .filter(|(k, v)| b.get(k.as_str()) != Some(v))
+                    .map(|(k, v)| format!("{k} {v} there, {} asked", b[k.as_str()]))
+                    .collect();
+                anyhow::bail!(
+                    "{}: the checkpoint's config ({}) differs from --config {}: {}",
+                    config_path(out).display(),
+                    saved.name,
+                    config.name,
+                    differ.join("; ")
+                );
+            }
             varmap.load(out).map_err(|e| ModelError::Corrupt {
                 path: out.to_path_buf(),
                 reason: e.to_string(),
