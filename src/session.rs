@@ -556,7 +556,14 @@ impl Replay {
             let e = match serde_json::from_str::<Event>(&line) {
                 Ok(e) => e,
                 // A torn last line (the recording was cut off) ends the session.
-                Err(_) if n + 1 == lines => break,
+                Err(_) if n + 1 == lines => {
+                    eprintln!(
+                        "warning: {}:{}: a torn last line (the recording was cut off), left out",
+                        p.display(),
+                        n + 1
+                    );
+                    break;
+                }
                 Err(e) => return Err(io_err("replay", &p, format!("line {}: {e}", n + 1))),
             };
             let stream = match (&e, strict) {
