@@ -7,11 +7,12 @@
 //! buffers. One [`EyeFrame`] is one frame of each near-eye camera, read in turn; its time
 //! is the first camera's driver timestamp.
 //!
-//! A read returns a frame taken just before it: the driver fills the stream's queued
-//! buffers while nothing reads them (during a calibration prompt's pause, say), so frames
-//! captured more than [`MAX_FRAME_AGE_S`] before the read (by the driver's monotonic
-//! timestamp) are dropped, as are frames the driver flags as corrupt, up to one set of
-//! buffers a read. A camera that sends nothing for [`READ_TIMEOUT`] is an error, not a hang.
+//! A read returns the camera's newest frame: the driver fills the stream's queued buffers
+//! while nothing reads them (during a calibration prompt's pause, say), so where more
+//! frames wait behind the one dequeued, the read takes them all and then waits for the
+//! next, which was captured after the read began (see [`Freshness`]). Frames the driver
+//! flags as corrupt are skipped. A camera that sends nothing for [`READ_TIMEOUT`] is an
+//! error, not a hang.
 //!
 //! Untested here: no V4L2 device exists on the build machines (CI compiles this module and
 //! runs its unit tests, which cover the conversions and which frames are dropped).
@@ -35,9 +36,8 @@ const CID_EXPOSURE_ABSOLUTE: u32 = 0x009a_0902;
 const EXPOSURE_MANUAL: i64 = 1;
 /// Memory-mapped buffers a stream cycles through.
 const BUFFERS: u32 = 4;
-/// A frame captured longer than this before the read that gets it is stale (a frame's
-/// age at a steady read is one frame period plus the transfer, under 0.1 s at 15 Hz).
-pub const MAX_FRAME_AGE_S: f64 = 0.1;
+/// Frames one read may pass over (a backlog, corrupt frames) before it gives up.
+const MAX_SKIPPED: u32 = 64;
 /// How long a read waits for a frame.
 pub const READ_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
 
@@ -45,32 +45,31 @@ struct Camera {
     path: String,
     stream: MmapStream<'static>,
     format: Format,
-    /// Off once every frame of a read looked stale: the driver's clock is not the
-    /// host's monotonic one after all, and frames are then taken as they come.
-    check_age: bool,
 }
 
-/// Why a dequeued frame is dropped: the driver flagged it corrupt, or it is stale
-/// ([`MAX_FRAME_AGE_S`]) by a monotonic timestamp (other clocks cannot be compared with
-/// the host's `now_s`).
-fn drop_reason(flags: v4l::buffer::Flags, capture_s: f64, now_s: f64) -> Option<&'static str> {
-    use v4l::buffer::Flags;
-    if flags.contains(Flags::ERROR) {
-        return Some("flagged corrupt");
+/// One read's choice among the frames it dequeues, with no clock (a driver's timestamps
+/// need not be the host's): a frame with more waiting behind it is old, and so is the
+/// last of such a backlog (it was captured before the read, perhaps long before); the
+/// frame after a backlog, or a frame with none, is taken.
+#[derive(Debug, Default)]
+struct Freshness {
+    backlog: bool,
+}
+
+impl Freshness {
+    /// Whether to take a frame: `corrupt` as the driver flags it, `more_waiting` whether
+    /// another frame was ready the moment it was dequeued.
+    fn take(&mut self, corrupt: bool, more_waiting: bool) -> bool {
+        if more_waiting {
+            self.backlog = true;
+            return false;
+        }
+        if corrupt {
+            return false;
+        }
+        // The backlog's last frame: the next one is captured after this read began.
+        !std::mem::take(&mut self.backlog)
     }
-    let monotonic = (flags & Flags::TIMESTAMP_MASK) == Flags::TIMESTAMP_MONOTONIC;
-    (monotonic && now_s - capture_s > MAX_FRAME_AGE_S).then_some("stale")
-}
-
-/// The host's `CLOCK_MONOTONIC`, the clock of V4L2's monotonic timestamps.
-fn monotonic_now_s() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid timespec for clock_gettime to write.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
 /// Four V4L2 cameras, eye 0 camera 0 first.
@@ -159,39 +158,34 @@ impl Camera {
             path: path.to_owned(),
             stream,
             format,
-            check_age: true,
         })
     }
 
-    /// The next usable frame's bytes and capture time (see the module's notes).
+    /// The newest usable frame's bytes and capture time (see the module's notes).
     fn next(&mut self) -> Result<(Vec<u8>, f64), DriverError> {
-        let mut dropped = 0;
-        loop {
+        let handle = self.stream.handle();
+        let mut choice = Freshness::default();
+        for _ in 0..=MAX_SKIPPED {
             let (bytes, meta) = self
                 .stream
                 .next()
                 .map_err(|e| dev_err(&self.path, "reading a frame", e))?;
-            let t = meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6;
-            let now = if self.check_age { monotonic_now_s() } else { t };
-            if let Some(why) = drop_reason(meta.flags, t, now) {
-                dropped += 1;
-                if dropped <= BUFFERS {
-                    continue;
-                }
-                if why == "stale" {
-                    eprintln!(
-                        "eye camera {}: every frame older than {MAX_FRAME_AGE_S} s by the host's \
-                         clock; taking frames as they come",
-                        self.path
-                    );
-                    self.check_age = false;
-                } else {
-                    return Err(dev_err(&self.path, "reading a frame", why));
-                }
+            let corrupt = meta.flags.contains(v4l::buffer::Flags::ERROR);
+            let more_waiting = handle
+                .poll(libc::POLLIN, 0)
+                .map_err(|e| dev_err(&self.path, "polling for frames", e))?
+                > 0;
+            if choice.take(corrupt, more_waiting) {
+                let t = meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6;
+                let used = (meta.bytesused as usize).min(bytes.len());
+                return Ok((bytes[..used].to_vec(), t));
             }
-            let used = (meta.bytesused as usize).min(bytes.len());
-            return Ok((bytes[..used].to_vec(), t));
         }
+        Err(dev_err(
+            &self.path,
+            "reading a frame",
+            format!("{MAX_SKIPPED} frames in a row were corrupt or behind others"),
+        ))
     }
 }
 
@@ -412,22 +406,22 @@ mod tests {
     }
 
     #[test]
-    fn stale_and_corrupt_frames_are_dropped() {
-        use v4l::buffer::Flags;
-        let mono = Flags::TIMESTAMP_MONOTONIC | Flags::DONE;
-        // A frame a period old is taken; one queued through a 1.5 s pause is not.
-        assert_eq!(drop_reason(mono, 100.0 - 0.03, 100.0), None);
-        assert_eq!(drop_reason(mono, 98.5, 100.0), Some("stale"));
-        // A timestamp of another clock cannot be compared with the host's.
-        assert_eq!(drop_reason(Flags::TIMESTAMP_COPY, 3.0, 100.0), None);
-        assert_eq!(drop_reason(Flags::DONE, 3.0, 100.0), None);
-        assert_eq!(
-            drop_reason(mono | Flags::ERROR, 100.0, 100.0),
-            Some("flagged corrupt")
-        );
-        // The host's monotonic clock runs.
-        let (a, b) = (monotonic_now_s(), monotonic_now_s());
-        assert!(a > 0.0 && b >= a);
+    fn a_read_takes_the_newest_frame_and_skips_corrupt_ones() {
+        // Steady reading: each frame is the only one ready.
+        let mut f = Freshness::default();
+        assert!(f.take(false, false));
+        // After a pause four frames wait: the first three have more behind them, the
+        // fourth is the backlog's last, and the one after it is taken.
+        let mut f = Freshness::default();
+        let took: Vec<bool> = [true, true, true, false, false]
+            .into_iter()
+            .map(|more| f.take(false, more))
+            .collect();
+        assert_eq!(took, [false, false, false, false, true]);
+        // A corrupt frame is passed over; the next good one is taken.
+        let mut f = Freshness::default();
+        assert!(!f.take(true, false));
+        assert!(f.take(false, false));
     }
 
     #[test]
