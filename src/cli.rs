@@ -1189,7 +1189,7 @@ fn open_headset(
     let (eyes, targets): (Box<dyn EyeCameras>, Box<dyn TargetDisplay>) = match &plan.eyes {
         EyesPlan::Replay => (Box::new(replayed()), Box::new(replayed())),
         EyesPlan::Hardware(e) => {
-            eye_sizes_match(&head_rig()?, e.width, e.height)
+            eyes_match_rig(&head_rig()?, e.devices.len(), e.width, e.height)
                 .map_err(|m| anyhow::anyhow!(at(&m)))?;
             (
                 open_v4l_eyes(e).with_context(|| at("[eyes] devices"))?,
@@ -1240,13 +1240,21 @@ fn open_headset(
     })
 }
 
-/// The tracker's near-eye camera models come from the head rig, so the cameras must
-/// stream the size they were modelled at.
-fn eye_sizes_match(
+/// The tracker's near-eye camera models come from the head rig, so there must be a
+/// device for each of its cameras (two an eye), streaming the size it was modelled at.
+fn eyes_match_rig(
     rig: &crate::render::rig::Rig,
+    devices: usize,
     width: u32,
     height: u32,
 ) -> std::result::Result<(), String> {
+    let cameras: usize = rig.eyes.iter().map(|(_, _, c)| c.len()).sum();
+    if devices != cameras {
+        return Err(format!(
+            "[eyes] devices: {devices} listed, but the head rig has {cameras} near-eye cameras \
+             (two an eye, in the order eye 0 camera 0, eye 0 camera 1, eye 1 camera 0, ...)"
+        ));
+    }
     for (_, _, cams) in &rig.eyes {
         for (name, c) in cams {
             let k = c.intrinsics;
@@ -1591,8 +1599,13 @@ mod tests {
     #[test]
     fn eye_cameras_must_stream_the_size_the_head_rig_models() {
         let rig = crate::render::rig::Rig::default_rig().expect("built in");
-        assert!(eye_sizes_match(&rig, 400, 400).is_ok());
-        let e = eye_sizes_match(&rig, 192, 192).unwrap_err();
+        assert!(eyes_match_rig(&rig, 4, 400, 400).is_ok());
+        let e = eyes_match_rig(&rig, 2, 400, 400).unwrap_err();
+        assert!(
+            e.contains("2 listed") && e.contains("4 near-eye cameras"),
+            "{e}"
+        );
+        let e = eyes_match_rig(&rig, 4, 192, 192).unwrap_err();
         assert!(
             e.contains("192x192") && e.contains("400x400") && e.contains("left_nasal"),
             "{e}"
