@@ -1242,7 +1242,18 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Report> {
                     v.insert(r);
                 }
                 std::collections::btree_map::Entry::Occupied(o) => {
-                    let same = serde_json::to_value(o.get()).ok() == serde_json::to_value(&r).ok();
+                    // Timings differ between any two runs of a trial; the outcome must not.
+                    let outcome = |row: &TrialRow| {
+                        let mut v = serde_json::to_value(row).ok();
+                        if let Some(m) = v.as_mut().and_then(|v| v.as_object_mut()) {
+                            m.remove("latency_ms");
+                            if let Some(log) = m.get_mut("log").and_then(|l| l.as_object_mut()) {
+                                log.remove("latency");
+                            }
+                        }
+                        v
+                    };
+                    let same = outcome(o.get()) == outcome(&r);
                     if !same {
                         eprintln!(
                             "warning: trial {} of {} differs from the row read first; the first is kept",
