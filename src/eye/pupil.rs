@@ -1766,8 +1766,14 @@ mod tests {
         img.data.iter_mut().for_each(|v| *v = 0.2);
         for gy in (4..h - 4).step_by(8) {
             for gx in (4..w - 4).step_by(8) {
-                // The dots on one row a little brighter than the others' surround.
-                let peak = if gy == 204 { 1.0 } else { 0.8 };
+                // The dots on one row above the threshold, brighter from left to right
+                // (so the 16 kept are the row's right end, and in the order found, left
+                // to right, not by brightness); the others below it.
+                let peak = if gy == 204 {
+                    0.96 + 0.0008 * (gx / 8) as f32
+                } else {
+                    0.8
+                };
                 for y in gy - 1..=gy + 1 {
                     for x in gx - 1..=gx + 1 {
                         img.data[y * w + x] = peak;
@@ -1778,7 +1784,10 @@ mod tests {
         let (_, m, rows) = img.downscale_with_moments_rows(PupilConfig::default().coarse_scale);
         let g = glints(&img, &m, &rows);
         assert_eq!(g.len(), MAX_GLINTS);
-        assert!(g.iter().all(|o| (o.y - 204.0).abs() < 0.5), "{g:?}");
+        assert!(
+            g.iter().all(|o| (o.y - 204.0).abs() < 0.5 && o.x > 260.0),
+            "{g:?}"
+        );
         assert!(g.windows(2).all(|p| p[0].x < p[1].x), "in the order found");
         let obs = detect(&img, &PupilConfig::default());
         assert!(obs.glints.len() <= MAX_GLINTS);

@@ -639,6 +639,34 @@ driver = "sim"
     }
 
     #[test]
+    fn a_fixed_heads_pose_is_finite_and_its_quaternion_normalised() {
+        let fixed = |pose: &str| {
+            let r = with(&with(SIM, "eyes", "replay"), "head", "fixed") + "[replay]\ndir = \"s\"\n";
+            r.replace(
+                "driver = \"fixed\"",
+                &format!("driver = \"fixed\"\nbase_from_head = {pose}"),
+            )
+        };
+        // A hand-typed quaternion a little off unit length is taken as the rotation it
+        // means, of unit length.
+        match parse(&fixed("[0.0, 0.0, 0.45, 1.0005, 0.0, 0.0, 0.0]")) {
+            Ok(RigPlan::SimHand(h)) => match h.head {
+                HeadPlan::Fixed(p) => {
+                    assert!((p.rotation.quaternion().norm() - 1.0).abs() < 1e-12);
+                    assert!(((p.rotation * nalgebra::Vector3::x()).norm() - 1.0).abs() < 1e-12);
+                }
+                other => panic!("{other:?}"),
+            },
+            p => panic!("{p:?}"),
+        }
+        let e = parse(&fixed("[0.0, 0.0, nan, 1.0, 0.0, 0.0, 0.0]")).unwrap_err();
+        assert!(
+            e.contains("rigs/test.toml") && e.contains("head.base_from_head[2]"),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn combinations_that_are_not_one_rig_are_named() {
         let cases = [
             (
