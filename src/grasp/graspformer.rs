@@ -303,8 +303,10 @@ pub fn config_path(weights: &Path) -> PathBuf {
 
 /// Reads the config beside `weights`.
 pub fn load_config(weights: &Path) -> std::result::Result<GraspFormerConfig, ModelError> {
-    let make =
-        "gazegrasp grasp-dataset --out data/grasp && gazegrasp train --data data/grasp".to_string();
+    let make = format!(
+        "gazegrasp grasp-dataset --out NEW_FOLDER && gazegrasp train --data NEW_FOLDER --out {}",
+        weights.display()
+    );
     if !weights.exists() {
         return Err(ModelError::Missing {
             path: weights.to_path_buf(),
