@@ -159,8 +159,7 @@ fn dataset_train_and_eval_end_to_end() {
     ]);
     assert_eq!(code, 2, "{err}");
     assert!(
-        err.contains("differs from --config nano")
-            && err.contains("embed_dim 48 there, 16 asked"),
+        err.contains("differs from --config nano") && err.contains("embed_dim 48 there, 16 asked"),
         "{err}"
     );
     let json = d.join("eval.json");
