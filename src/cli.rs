@@ -306,24 +306,6 @@ enum Command {
     },
 }
 
-/// The `--json` report file a command writes, if it was given one.
-fn json_output(c: &Command) -> Option<&Path> {
-    match c {
-        Command::Replay { json, .. }
-        | Command::Pick { json, .. }
-        | Command::ScriptedPick { json, .. }
-        | Command::Pupil { json, .. }
-        | Command::EyeEval { json, .. }
-        | Command::GraspEval { json, .. } => json.as_deref(),
-        Command::Bench { what } => match what {
-            BenchWhat::Physics { json, .. }
-            | BenchWhat::Render { json, .. }
-            | BenchWhat::Grasp { json, .. } => json.as_deref(),
-        },
-        _ => None,
-    }
-}
-
 #[derive(Subcommand, Debug)]
 enum BenchWhat {
     /// Real-time factor of the physics with the arm moving.
@@ -401,10 +383,6 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             return Ok(ExitCode::from(code));
         }
     };
-    // A report file that cannot be written is an error now, not after the run.
-    if let Some(p) = json_output(&cli.command) {
-        crate::io::check_writable_file(p).map_err(|e| anyhow::anyhow!("--json {e}"))?;
-    }
     match cli.command {
         Command::Demo {
             out,
@@ -793,6 +771,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             json,
             size,
         } => {
+            check_output(json.as_deref())?;
             use crate::grasp::data::{Dataset, Split};
             let split = match split.as_str() {
                 "image" => Split::Image,
@@ -1497,20 +1476,7 @@ fn load_model(urdf: Option<&Path>) -> Result<RobotModel> {
 /// Fails early if an output file cannot be written where asked.
 fn check_output(path: Option<&Path>) -> Result<()> {
     if let Some(p) = path {
-        let dir = p
-            .parent()
-            .filter(|d| !d.as_os_str().is_empty())
-            .unwrap_or(Path::new("."));
-        if !dir.is_dir() {
-            bail!(
-                "{}: the directory {} does not exist",
-                p.display(),
-                dir.display()
-            );
-        }
-        if p.is_dir() {
-            bail!("{}: is a directory", p.display());
-        }
+        crate::io::check_writable_file(p)?;
     }
     Ok(())
 }
