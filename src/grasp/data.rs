@@ -402,10 +402,19 @@ impl Entry {
             Format::Cornell => {
                 let (w, h, rgb) = load_rgb(Path::new(&format!("{s}r.png")))?;
                 let dpng = PathBuf::from(format!("{s}d.png"));
+                let pcd = PathBuf::from(format!("{s}.txt"));
                 let depth_m = if dpng.exists() {
                     load_depth_png(&dpng, w, h)?
+                } else if pcd.exists() {
+                    read_pcd_depth(&pcd, w, h)?
                 } else {
-                    read_pcd_depth(Path::new(&format!("{s}.txt")), w, h)?
+                    return Err(file_err(
+                        &dpng,
+                        format!(
+                            "no depth: neither it nor {} (Cornell's point cloud) is there",
+                            pcd.display()
+                        ),
+                    ));
                 };
                 let pos = read_cornell_rects(Path::new(&format!("{s}cpos.txt")))?;
                 let negp = PathBuf::from(format!("{s}cneg.txt"));
@@ -644,6 +653,10 @@ mod tests {
         for (a, b) in from_pcd.depth_m.iter().zip(&s.depth_m) {
             assert!((a - b).abs() <= 0.0005);
         }
+        // With neither, the error names both.
+        std::fs::remove_file(dir.join("pcd0007.txt")).unwrap();
+        let e = ds.entries[0].load().unwrap_err().to_string();
+        assert!(e.contains("pcd0007d.png") && e.contains("pcd0007.txt"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
