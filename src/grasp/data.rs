@@ -656,7 +656,10 @@ mod tests {
         // With neither, the error names both.
         std::fs::remove_file(dir.join("pcd0007.txt")).unwrap();
         let e = ds.entries[0].load().unwrap_err().to_string();
-        assert!(e.contains("pcd0007d.png") && e.contains("pcd0007.txt"), "{e}");
+        assert!(
+            e.contains("pcd0007d.png") && e.contains("pcd0007.txt"),
+            "{e}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
