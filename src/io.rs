@@ -11,6 +11,14 @@ pub struct WriteError {
     pub source: std::io::Error,
 }
 
+/// The folder `path` is in (`.` for a bare file name).
+fn parent_dir(path: &Path) -> &Path {
+    match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    }
+}
+
 /// Checks, before a long run, that [`write_atomic`] will be able to write `path`: it is no
 /// directory, and a file can be made beside it (one is made and removed).
 pub fn check_writable_file(path: &Path) -> Result<(), WriteError> {
@@ -21,10 +29,7 @@ pub fn check_writable_file(path: &Path) -> Result<(), WriteError> {
     if path.is_dir() {
         return Err(err("is a directory"));
     }
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
+    let dir = parent_dir(path);
     if !dir.is_dir() {
         return Err(err(&format!(
             "the directory {} does not exist",
@@ -51,10 +56,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
         path: path.to_owned(),
         source,
     };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
+    let dir = parent_dir(path);
     let name = path.file_name().ok_or_else(|| {
         err(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
@@ -88,8 +90,14 @@ pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), Wri
     write_atomic(path, text.as_bytes())
 }
 
-/// The dotted path and value of the first NaN or infinite float in `v`.
-pub fn first_non_finite(v: &toml::Value, at: String) -> Option<(String, f64)> {
+/// The dotted path and value of the first NaN or infinite float in the TOML `text` (none
+/// where it does not parse: the typed parse reports that).
+pub fn non_finite_in_toml(text: &str) -> Option<(String, f64)> {
+    let table = text.parse::<toml::Table>().ok()?;
+    first_non_finite(&toml::Value::Table(table), String::new())
+}
+
+fn first_non_finite(v: &toml::Value, at: String) -> Option<(String, f64)> {
     match v {
         toml::Value::Float(f) if !f.is_finite() => Some((at, *f)),
         toml::Value::Array(a) => a

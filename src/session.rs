@@ -637,9 +637,10 @@ impl Replay {
     /// A recorded frame's file: a plain name inside `frames/` (a recording that names a
     /// path elsewhere, `../x` or `/x`, is refused, not read).
     fn frame(&self, name: &str) -> Result<PathBuf, DriverError> {
+        let mut parts = Path::new(name).components();
         let plain = matches!(
-            Path::new(name).components().collect::<Vec<_>>()[..],
-            [std::path::Component::Normal(_)]
+            (parts.next(), parts.next()),
+            (Some(std::path::Component::Normal(_)), None)
         );
         if !plain {
             return Err(io_err(

@@ -76,39 +76,29 @@ fn dataset_train_and_eval_end_to_end() {
     // A couple of training steps through the CLI, then its evaluation.
     let model = d.join("m.safetensors");
     let m = model.to_str().unwrap();
-    let (code, _, err) = gazegrasp(&[
-        "train",
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
+    // `train` on the dataset, one image a batch, with `args` after.
+    let train = |out: &str, args: &[&str]| {
+        let mut all = vec!["train", "--data", data.to_str().unwrap(), "--out", out];
+        all.extend(["--batch", "1"]);
+        all.extend(args);
+        gazegrasp(&all)
+    };
+    let (code, _, err) = train(
         m,
-        "--steps",
-        "2",
-        "--batch",
-        "1",
-        "--size",
-        "64",
-        "--checkpoint-every",
-        "1",
-        "--pretrain-shapes",
-        "1",
-    ]);
+        &[
+            "--steps",
+            "2",
+            "--size",
+            "64",
+            "--checkpoint-every",
+            "1",
+            "--pretrain-shapes",
+            "1",
+        ],
+    );
     assert_eq!(code, 0, "{err}");
     assert!(model.exists() && config_path(&model).exists());
-    let (code, _, err) = gazegrasp(&[
-        "train",
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
-        m,
-        "--steps",
-        "3",
-        "--batch",
-        "1",
-        "--size",
-        "96",
-        "--resume",
-    ]);
+    let (code, _, err) = train(m, &["--steps", "3", "--size", "96", "--resume"]);
     assert_eq!(code, 0, "{err}");
     assert!(
         err.contains("resuming") && err.contains("at step 2"),
@@ -120,20 +110,10 @@ fn dataset_train_and_eval_end_to_end() {
     std::fs::copy(&model, &orphan).unwrap();
     std::fs::copy(config_path(&model), config_path(&orphan)).unwrap();
     let before = std::fs::read(&orphan).unwrap();
-    let (code, _, err) = gazegrasp(&[
-        "train",
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
+    let (code, _, err) = train(
         orphan.to_str().unwrap(),
-        "--steps",
-        "1",
-        "--batch",
-        "1",
-        "--size",
-        "64",
-        "--resume",
-    ]);
+        &["--steps", "1", "--size", "64", "--resume"],
+    );
     assert_eq!(code, 2, "{err}");
     assert!(
         err.contains("orphan.safetensors") && err.contains("no log"),
@@ -141,22 +121,12 @@ fn dataset_train_and_eval_end_to_end() {
     );
     assert_eq!(std::fs::read(&orphan).unwrap(), before);
     // Resuming with another network names what differs.
-    let (code, _, err) = gazegrasp(&[
-        "train",
-        "--data",
-        data.to_str().unwrap(),
-        "--out",
+    let (code, _, err) = train(
         m,
-        "--steps",
-        "4",
-        "--batch",
-        "1",
-        "--size",
-        "64",
-        "--config",
-        "nano",
-        "--resume",
-    ]);
+        &[
+            "--steps", "4", "--size", "64", "--config", "nano", "--resume",
+        ],
+    );
     assert_eq!(code, 2, "{err}");
     assert!(
         err.contains("differs from --config nano") && err.contains("embed_dim 48 there, 16 asked"),

@@ -45,15 +45,11 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
 ) -> Result<T, ConfigError> {
     let parsed: T = toml::from_str(text)
         .map_err(|e| ConfigError::invalid(path, e.to_string().trim_end().to_owned()))?;
-    if let Ok(table) = text.parse::<toml::Table>() {
-        if let Some((field, v)) =
-            crate::io::first_non_finite(&toml::Value::Table(table), String::new())
-        {
-            return Err(ConfigError::invalid(
-                path,
-                format!("{field} = {v}: must be a finite number"),
-            ));
-        }
+    if let Some((field, v)) = crate::io::non_finite_in_toml(text) {
+        return Err(ConfigError::invalid(
+            path,
+            format!("{field} = {v}: must be a finite number"),
+        ));
     }
     Ok(parsed)
 }

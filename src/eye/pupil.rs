@@ -453,17 +453,13 @@ fn glints(img: &Gray, m: &Moments, row_max: &[f32]) -> Vec<GlintObs> {
             }
         }
     }
+    let mut kept: Vec<usize> = (0..out.len()).collect();
     if out.len() > MAX_GLINTS {
-        let mut by_contrast: Vec<usize> = (0..out.len()).collect();
-        by_contrast.sort_by(|&a, &b| out[b].1.total_cmp(&out[a].1).then(a.cmp(&b)));
-        let mut keep = vec![false; out.len()];
-        for &i in &by_contrast[..MAX_GLINTS] {
-            keep[i] = true;
-        }
-        let mut k = keep.into_iter();
-        out.retain(|_| k.next().unwrap_or(false));
+        kept.sort_by(|&a, &b| out[b].1.total_cmp(&out[a].1).then(a.cmp(&b)));
+        kept.truncate(MAX_GLINTS);
+        kept.sort_unstable();
     }
-    out.into_iter().map(|(g, _)| g).collect()
+    kept.into_iter().map(|i| out[i].0.clone()).collect()
 }
 
 /// A glint's sub-pixel centre: the blob found above the bright threshold holds only

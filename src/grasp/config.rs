@@ -154,8 +154,6 @@ impl GraspFormerConfig {
                     self.depths[i], self.num_heads[i]
                 ));
             }
-        }
-        for i in 0..4 {
             if self.num_heads[i] == 0 || !self.stage_dim(i).is_multiple_of(self.num_heads[i]) {
                 return Err(format!(
                     "num_heads[{i}] = {} must divide the stage's {} channels",

@@ -290,12 +290,8 @@ impl RigFile {
                 .unwrap_or_else(|| "toml".into());
             err(&field, e.message().to_owned())
         })?;
-        if let Ok(table) = text.parse::<toml::Table>() {
-            if let Some((field, v)) =
-                crate::io::first_non_finite(&toml::Value::Table(table), String::new())
-            {
-                return Err(err(&field, format!("{v}: must be a finite number")));
-            }
+        if let Some((field, v)) = crate::io::non_finite_in_toml(text) {
+            return Err(err(&field, format!("{v}: must be a finite number")));
         }
         let plan = file.plan(path)?;
         Ok((file, plan))

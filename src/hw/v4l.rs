@@ -144,13 +144,6 @@ impl Camera {
             })
             .map_err(|err| dev_err(path, &format!("setting exposure {e}"), err))?;
         }
-        if format.fourcc == FourCC::new(b"YUYV") && format.width % 2 == 1 {
-            return Err(dev_err(
-                path,
-                "format",
-                format!("YUYV at an odd width ({})", format.width),
-            ));
-        }
         let mut stream = MmapStream::with_buffers(&dev, Type::VideoCapture, BUFFERS)
             .map_err(|e| dev_err(path, "starting the stream", e))?;
         stream.set_timeout(READ_TIMEOUT);
