@@ -87,30 +87,42 @@ impl DepthModel {
         material_of: impl Fn(u32) -> Material + Sync,
         seed: u64,
     ) -> Vec<u16> {
-        let mut out = vec![0u16; width * height];
         let threads = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
             .clamp(1, 8);
         let rows_per = height.div_ceil(threads).max(1);
+        // Depth the projector pattern comes back from: none on transparent or
+        // dark surfaces. Worked out once a pixel, for the rows and their neighbours.
+        let mut z = vec![0f32; width * height];
         std::thread::scope(|s| {
-            for (chunk, rows) in out.chunks_mut(rows_per * width).enumerate() {
+            for (chunk, rows) in z.chunks_mut(rows_per * width).enumerate() {
                 let material_of = &material_of;
                 s.spawn(move || {
+                    let i0 = chunk * rows_per * width;
+                    for (k, zi) in rows.iter_mut().enumerate() {
+                        let i = i0 + k;
+                        *zi = match material_of(ids[i]) {
+                            Material::Transparent | Material::Dark => 0.0,
+                            _ => depth_m[i],
+                        };
+                    }
+                });
+            }
+        });
+        let mut out = vec![0u16; width * height];
+        std::thread::scope(|s| {
+            for (chunk, rows) in out.chunks_mut(rows_per * width).enumerate() {
+                let z = &z;
+                s.spawn(move || {
+                    let mut keep = vec![true; width];
                     let y0 = chunk * rows_per;
                     for (k, row_out) in rows.chunks_mut(width).enumerate() {
-                        self.row(
-                            depth_m,
-                            width,
-                            height,
-                            y0 + k,
-                            fx,
-                            cx,
-                            ids,
-                            material_of,
-                            seed,
-                            row_out,
-                        );
+                        let y = y0 + k;
+                        let at = |y: usize| &z[y * width..(y + 1) * width];
+                        let above = (y > 0).then(|| at(y - 1));
+                        let below = (y + 1 < height).then(|| at(y + 1));
+                        self.row(at(y), above, below, y, fx, cx, seed, &mut keep, row_out);
                     }
                 });
             }
@@ -118,62 +130,57 @@ impl DepthModel {
         out
     }
 
+    /// One row of the result from its depth `row` and its neighbours' rows.
     #[allow(clippy::too_many_arguments)]
     fn row(
         &self,
-        depth_m: &[f32],
-        width: usize,
-        height: usize,
+        row: &[f32],
+        above: Option<&[f32]>,
+        below: Option<&[f32]>,
         y: usize,
         fx: f64,
         cx: f64,
-        ids: &[u32],
-        material_of: &impl Fn(u32) -> Material,
         seed: u64,
+        keep: &mut [bool],
         out: &mut [u16],
     ) {
+        let width = row.len();
         let mut rng = Rng::derive(seed, y as u64);
-        // Depth the projector pattern comes back from.
-        let z = |x: usize, y: usize| -> f64 {
-            let i = y * width + x;
-            match material_of(ids[i]) {
-                Material::Transparent | Material::Dark => 0.0,
-                _ => depth_m[i] as f64,
-            }
-        };
-        let row: Vec<f64> = (0..width).map(|x| z(x, y)).collect();
         let tan_half = (0.5 * self.depth_hfov_deg.to_radians()).tan();
-        let mut keep = vec![true; width];
         // Right-imager visibility: pixel u appears at u - d(u) there, with
         // d = fx * B / Z in colour pixels. A nearer point to its right landing
         // at or left of it hides it (scan right to left).
         let mut min_right = f64::INFINITY;
+        let (fb, inv_fx) = (fx * self.baseline_m, 1.0 / fx);
         for u in (0..width).rev() {
-            let zu = row[u];
-            if zu <= 0.0 {
-                keep[u] = false;
+            let zu = row[u] as f64;
+            keep[u] = zu > 0.0;
+            if !keep[u] {
                 continue;
             }
-            let x_right = u as f64 - fx * self.baseline_m / zu;
+            let inv_z = 1.0 / zu;
+            let x_right = u as f64 - fb * inv_z;
             let hidden = min_right < x_right - 0.5;
-            // Outside the right imager's field of view (the left band).
-            let outside = ((u as f64 - cx) / fx * zu - self.baseline_m) / zu < -tan_half;
+            // Outside the right imager's field of view (the left band): the
+            // point's tangent from the right imager, (x - B) / z, below -tan_half.
+            let outside = (u as f64 - cx) * inv_fx - self.baseline_m * inv_z < -tan_half;
             if hidden || outside {
                 keep[u] = false;
             }
             min_right = min_right.min(x_right);
         }
         // Holes at discontinuities (stereo matching fails on mixed windows).
-        let above = (y > 0).then(|| (0..width).map(|x| z(x, y - 1)).collect::<Vec<f64>>());
-        let below = (y + 1 < height).then(|| (0..width).map(|x| z(x, y + 1)).collect::<Vec<f64>>());
-        let mut spare: Option<f64> = None;
+        let rms_per_z2 = self.rms_m(1.0);
         for x in 0..width {
-            let zi = row[x];
+            let zi = row[x] as f64;
             if !keep[x] {
                 out[x] = 0;
                 continue;
             }
-            let jumps = |zn: f64| zn <= 0.0 || (zn - zi).abs() > self.edge_jump * zi;
+            let jumps = |zn: f32| {
+                let zn = zn as f64;
+                zn <= 0.0 || (zn - zi).abs() > self.edge_jump * zi
+            };
             let mut jump = false;
             if x > 0 {
                 jump |= jumps(row[x - 1]);
@@ -181,10 +188,10 @@ impl DepthModel {
             if x + 1 < width {
                 jump |= jumps(row[x + 1]);
             }
-            if let Some(a) = &above {
+            if let Some(a) = above {
                 jump |= jumps(a[x]);
             }
-            if let Some(b) = &below {
+            if let Some(b) = below {
                 jump |= jumps(b[x]);
             }
             if (jump && rng.f64() < self.edge_dropout)
@@ -193,17 +200,10 @@ impl DepthModel {
                 out[x] = 0;
                 continue;
             }
-            // Box-Muller gives normals in pairs.
-            let n = match spare.take() {
-                Some(v) => v,
-                None => {
-                    let (a, b) = rng.normal_pair();
-                    spare = Some(b);
-                    a
-                }
-            };
-            let noisy = zi + n * self.rms_m(zi);
-            out[x] = (noisy * 1000.0).round().clamp(0.0, u16::MAX as f64) as u16;
+            let noisy = zi + rng.normal_fast() * (zi * zi * rms_per_z2);
+            // Rounded to millimetres (adding a half and truncating: the value is
+            // not negative, and no libm call).
+            out[x] = ((noisy * 1000.0).clamp(0.0, u16::MAX as f64) + 0.5) as u16;
         }
     }
 }

@@ -734,16 +734,23 @@ fn read_back(device: &wgpu::Device, t: &Targets) -> Result<Frame, RenderError> {
             .get_mapped_range(..)
             .map_err(|e| RenderError::Readback(e.to_string()))?;
         let plane = |i: usize| &data[i * row * h..(i + 1) * row * h];
-        let unpad = |p: &[u8]| -> Vec<u8> {
-            let mut out = Vec::with_capacity(w * h * 4);
+        // Rows without their padding, straight into typed vectors: a mapped
+        // range and the padded rows start 4-byte aligned, so each row casts
+        // (and one that did not would be copied).
+        fn unpad<T: bytemuck::Pod>(p: &[u8], w: usize, h: usize, row: usize) -> Vec<T> {
+            let mut out = Vec::with_capacity(w * h * 4 / std::mem::size_of::<T>());
             for y in 0..h {
-                out.extend_from_slice(&p[y * row..y * row + w * 4]);
+                let src = &p[y * row..y * row + w * 4];
+                match bytemuck::try_cast_slice(src) {
+                    Ok(typed) => out.extend_from_slice(typed),
+                    Err(_) => out.extend(bytemuck::pod_collect_to_vec::<u8, T>(src)),
+                }
             }
             out
-        };
-        let color = unpad(plane(0));
-        let depth_m: Vec<f32> = bytemuck::pod_collect_to_vec(&unpad(plane(1)));
-        let ids: Vec<u32> = bytemuck::pod_collect_to_vec(&unpad(plane(2)));
+        }
+        let color: Vec<u8> = unpad(plane(0), w, h, row);
+        let depth_m: Vec<f32> = unpad(plane(1), w, h, row);
+        let ids: Vec<u32> = unpad(plane(2), w, h, row);
         Frame {
             width: t.width,
             height: t.height,
