@@ -1413,10 +1413,12 @@ fn replay_session(dir: &Path, model_path: &Path) -> Result<ReplayReport> {
     let result = match p.pick(&mut replay, &mut pick, &mut crate::pipeline::NoObserver) {
         Ok(_) => "ok".to_owned(),
         Err(e) => {
-            if let crate::pipeline::PipelineError::Driver(d) = &e {
-                bail!("replaying {}: {d}", dir.display());
+            use crate::pipeline::PipelineError;
+            match &e {
+                PipelineError::Driver(d) => bail!("replaying {}: {d}", dir.display()),
+                PipelineError::EyeImages { .. } => bail!("replaying {}: {e}", dir.display()),
+                _ => e.kind().to_owned(),
             }
-            e.kind().to_owned()
         }
     };
     let recorded = dir.join("pick.json");

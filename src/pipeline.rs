@@ -228,13 +228,15 @@ pub enum PipelineError {
     Calibration(String),
     #[error("the place looked at is not free table: a surface {height_m:.3} m above it")]
     PlaceNotFree { height_m: f64 },
+    #[error("an eye frame has {got} images; the head rig's {eyes} eye(s) need {} (two cameras an eye)", 2 * eyes)]
+    EyeImages { got: usize, eyes: usize },
 }
 
 impl PipelineError {
     /// A short, stable name for reports.
     pub fn kind(&self) -> &'static str {
         match self {
-            PipelineError::Driver(_) => "driver error",
+            PipelineError::Driver(_) | PipelineError::EyeImages { .. } => "driver error",
             PipelineError::NoFixation { .. } => "no fixation",
             PipelineError::GazeOffScene | PipelineError::GazeOffView => "gaze off the scene",
             PipelineError::Fusion(FusionError::NoGrasp { .. }) => "no grasp above threshold",
@@ -452,9 +454,23 @@ impl<'m> Pipeline<'m> {
         Ok(())
     }
 
+    /// An eye frame must hold both cameras' images of each of the rig's eyes: one of
+    /// other images would pair the wrong ones.
+    fn check_eye_frame(&self, frame: &EyeFrame) -> Result<(), PipelineError> {
+        let eyes = self.calib.tracker.eyes.len();
+        if frame.images.len() != 2 * eyes {
+            return Err(PipelineError::EyeImages {
+                got: frame.images.len(),
+                eyes,
+            });
+        }
+        Ok(())
+    }
+
     /// Detects pupils in one eye frame.
-    fn observe(&self, frame: &EyeFrame) -> Vec<PupilObs> {
-        detect_all(&frame.images, &self.cfg.pupil)
+    fn observe(&self, frame: &EyeFrame) -> Result<Vec<PupilObs>, PipelineError> {
+        self.check_eye_frame(frame)?;
+        Ok(detect_all(&frame.images, &self.cfg.pupil))
     }
 
     /// The user's calibration: fixating each target, the glints give each eye's corneal
@@ -472,10 +488,11 @@ impl<'m> Pipeline<'m> {
             let target_head = head_from_base * target;
             for f in 0..self.cfg.calibration_frames {
                 let frame = rig.eyes()?;
+                self.check_eye_frame(&frame)?;
                 if f < self.cfg.calibration_skip {
                     continue;
                 }
-                frames.push((self.observe(&frame), target_head));
+                frames.push((self.observe(&frame)?, target_head));
             }
         }
         rig.show_target(None)?;
@@ -602,7 +619,7 @@ impl<'m> Pipeline<'m> {
             let start = *t0.get_or_insert(frame.time_s);
             frames += 1;
             let b = Instant::now();
-            let obs = self.observe(&frame);
+            let obs = self.observe(&frame)?;
             let ray = gaze_ray(&obs, &self.calib.tracker, self.cfg.mode);
             est += b.elapsed().as_secs_f64() * 1e3;
             with_gaze += ray.is_some() as usize;

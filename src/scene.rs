@@ -293,6 +293,38 @@ impl Scene {
                 t.friction
             )));
         }
+        // The Panda's base stands on z = 0 and reaches about 0.85 m.
+        if !(-1.0..=1.5).contains(&t.top_z) {
+            return Err(bad(format!(
+                "table.top_z = {} m: must be in [-1, 1.5] (the robot's base is at z = 0)",
+                t.top_z
+            )));
+        }
+        if t.color.iter().any(|v| !(0.0..=1.0).contains(v)) {
+            return Err(bad(format!(
+                "table.color = {:?}: each must be in [0, 1]",
+                t.color
+            )));
+        }
+        let l = &file.lighting;
+        if !(0.0..=10.0).contains(&l.intensity) {
+            return Err(bad(format!(
+                "lighting.intensity = {}: must be in [0, 10] (1 is the default)",
+                l.intensity
+            )));
+        }
+        if !(0.0..=2.0).contains(&l.ambient) {
+            return Err(bad(format!(
+                "lighting.ambient = {}: must be in [0, 2] (0.25 is the default)",
+                l.ambient
+            )));
+        }
+        if l.direction.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
+            return Err(bad(format!(
+                "lighting.direction = {:?}: must not be zero",
+                l.direction
+            )));
+        }
         let p = &file.placement;
         if !(p.region_min[0] < p.region_max[0] && p.region_min[1] < p.region_max[1]) {
             return Err(bad(
@@ -555,5 +587,22 @@ mod tests {
         )
         .expect_err("name");
         assert!(e.to_string().contains("apple"), "{e}");
+        for (text, field) in [
+            ("[table]\ntop_z=-5.0\n", "table.top_z"),
+            ("[table]\ncolor=[0.5,2.0,0.1]\n", "table.color"),
+            ("[lighting]\nintensity=-1.0\n", "lighting.intensity"),
+            ("[lighting]\nambient=50.0\n", "lighting.ambient"),
+            (
+                "[lighting]\ndirection=[0.0,0.0,0.0]\n",
+                "lighting.direction",
+            ),
+        ] {
+            let e = Scene::from_str(&format!("name='x'\n{text}"), Path::new("t.toml"), None)
+                .expect_err(field);
+            assert!(
+                e.to_string().contains(field) && e.to_string().contains("t.toml"),
+                "{e}"
+            );
+        }
     }
 }

@@ -185,6 +185,26 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     } else {
         assert!(err.contains("diverged") || err.contains("differs"), "{err}");
     }
+
+    // An eye frame with one image too few is refused, not paired wrongly.
+    let mut cut = false;
+    let edited: Vec<String> = events
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            if !cut && v["event"] == "eyes" {
+                v["images"].as_array_mut().unwrap().pop();
+                cut = true;
+            }
+            v.to_string()
+        })
+        .collect();
+    assert!(cut);
+    std::fs::write(rec.join("events.jsonl"), edited.join("\n") + "\n").unwrap();
+    fails_with(
+        &["replay", rec.to_str().unwrap()],
+        &["an eye frame has 3 images", "need 4"],
+    );
     let _ = std::fs::remove_dir_all(&d);
 }
 

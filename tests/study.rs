@@ -191,6 +191,28 @@ fn reduced_study_meets_its_bounds_shards_merge_and_reruns_resume() {
     for (a, b) in m.iter().zip(want) {
         assert_eq!(a.outcome(), b.outcome(), "trial {}", a.trial);
     }
+    // A row of a category no object has is refused, naming the file and line.
+    let odd = d.join("odd");
+    std::fs::create_dir_all(&odd).unwrap();
+    let text = std::fs::read_to_string(s0.join("results.jsonl")).unwrap();
+    let first = text.lines().next().expect("a row");
+    let cat = format!("\"category\":\"{}\"", m[0].category);
+    assert!(first.contains(&cat), "{first}");
+    std::fs::write(
+        odd.join("results.jsonl"),
+        first.replacen(&cat, "\"category\":\"unsen\"", 1) + "\n",
+    )
+    .unwrap();
+    let (code, _, err) = gazegrasp(&[
+        "merge",
+        odd.to_str().unwrap(),
+        "--out",
+        d.join("odd-merged").to_str().unwrap(),
+    ]);
+    assert!(
+        code != 0 && err.contains("results.jsonl:1") && err.contains("`unsen`"),
+        "{err}"
+    );
 
     // A rerun with everything done runs nothing; a torn last row is dropped and redone.
     let path = full.join("results.jsonl");

@@ -22,6 +22,13 @@ pub enum Category {
 }
 
 impl Category {
+    pub const ALL: [Category; 4] = [
+        Category::Seen,
+        Category::Familiar,
+        Category::Unseen,
+        Category::Training,
+    ];
+
     pub fn as_str(self) -> &'static str {
         match self {
             Category::Seen => "seen",

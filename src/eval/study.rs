@@ -15,7 +15,7 @@ use candle_core::Device;
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::assets::ObjectLibrary;
+use crate::assets::{Category, ObjectLibrary};
 use crate::eval::scripted::PickCriteria;
 use crate::eval::simrig::SimRig;
 use crate::eval::user::{SimUser, UserConfig};
@@ -796,6 +796,14 @@ pub fn read_rows(path: &Path) -> Result<Vec<TrialRow>> {
     let mut rows = Vec::new();
     for (i, l) in lines.iter().enumerate() {
         match serde_json::from_str::<TrialRow>(l) {
+            Ok(r) if !Category::ALL.iter().any(|c| c.as_str() == r.category) => bail!(
+                "{}:{}: trial {} has category `{}`, not one of {}",
+                path.display(),
+                i + 1,
+                r.trial,
+                r.category,
+                Category::ALL.map(|c| c.as_str()).join(", ")
+            ),
             Ok(r) => rows.push(r),
             Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => {
                 eprintln!(

@@ -168,6 +168,7 @@ impl Rig {
                     ],
                 );
         let lid_clearance = super::eye::EyeParams::default().lid_radius_m + 0.004;
+        const MIN_SEPARATION_M: f64 = 0.001;
         let mut eyes = Vec::new();
         for (ei, e) in file.eyes.iter().enumerate() {
             let centre = Point3::from(e.center);
@@ -247,6 +248,41 @@ impl Rig {
                     "eyes[{ei}]: at most 4 LEDs per eye, got {}",
                     all_leds.len()
                 )));
+            }
+            // Two LEDs in one place make one glint of two, and an LED cannot sit
+            // in a camera's lens.
+            let led_names: Vec<(String, Point3<f64>)> = e
+                .cameras
+                .iter()
+                .enumerate()
+                .flat_map(|(ci, c)| {
+                    c.leds.iter().enumerate().map(move |(li, l)| {
+                        (
+                            format!("eyes[{ei}].cameras[{ci}].leds[{li}]"),
+                            Point3::from(*l),
+                        )
+                    })
+                })
+                .collect();
+            for (a, (name, p)) in led_names.iter().enumerate() {
+                if let Some((other, _)) = led_names[a + 1..]
+                    .iter()
+                    .find(|(_, q)| (q - p).norm() < MIN_SEPARATION_M)
+                {
+                    return Err(bad(format!(
+                        "{name} and {other} are less than 1 mm apart: each LED needs its own place"
+                    )));
+                }
+                if let Some(c) = e
+                    .cameras
+                    .iter()
+                    .find(|c| (Point3::from(c.position) - p).norm() < MIN_SEPARATION_M)
+                {
+                    return Err(bad(format!(
+                        "{name} is less than 1 mm from camera `{}`: an LED sits beside a camera, not in it",
+                        c.name
+                    )));
+                }
             }
             for (_, c) in &mut cams {
                 c.leds = all_leds.clone();
@@ -330,6 +366,32 @@ mod tests {
         );
         let e = Rig::from_str(&away, Path::new("r.toml")).expect_err("away");
         assert!(e.to_string().contains("away from the eye"), "{e}");
+    }
+
+    #[test]
+    fn leds_in_one_place_or_in_a_camera_are_rejected() {
+        let twice = DEFAULT_RIG.replacen(
+            "leds = [[0.041, 0.012, -0.012], [0.041, 0.028, -0.012]]",
+            "leds = [[0.041, 0.012, -0.012], [0.041, 0.0123, -0.012]]",
+            1,
+        );
+        let e = Rig::from_str(&twice, Path::new("r.toml")).expect_err("twice");
+        assert!(
+            e.to_string()
+                .contains("eyes[0].cameras[0].leds[0] and eyes[0].cameras[0].leds[1]"),
+            "{e}"
+        );
+        let in_camera = DEFAULT_RIG.replacen(
+            "leds = [[0.041, 0.012, -0.012], [0.041, 0.028, -0.012]]",
+            "leds = [[0.041, 0.012, -0.012], [0.040, 0.044, -0.015]]",
+            1,
+        );
+        let e = Rig::from_str(&in_camera, Path::new("r.toml")).expect_err("in a camera");
+        assert!(
+            e.to_string()
+                .contains("leds[1] is less than 1 mm from camera"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -406,6 +406,13 @@ fn build(
                 )));
             }
         }
+        for (what, v) in [("velocity", lim.velocity), ("effort", lim.effort)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(err(format!(
+                    "limit {what}={v}: must not be negative (0 leaves it unspecified)"
+                )));
+            }
+        }
         let axis = Vector3::from(j.axis.xyz.0);
         let degenerate = axis.norm() <= 1e-9 || axis.iter().any(|v| !v.is_finite());
         if kind != JointKind::Fixed && degenerate {
@@ -465,7 +472,23 @@ fn build(
     let mut links = Vec::with_capacity(order.len());
     for &old in &order {
         let l = &robot.links[old];
-        let inertial = (l.inertial.mass.value > 0.0).then(|| {
+        let i = &l.inertial.inertia;
+        let m = l.inertial.mass.value;
+        let bad_inertia = [i.ixx, i.iyy, i.izz]
+            .iter()
+            .any(|v| !(v.is_finite() && *v >= 0.0));
+        if !(m.is_finite() && m >= 0.0) || (m > 0.0 && bad_inertia) {
+            return Err(ModelError::Link {
+                path: path.to_owned(),
+                link: l.name.clone(),
+                message: format!(
+                    "inertial mass={m} ixx={} iyy={} izz={}: the mass and the inertia's \
+                     diagonal must not be negative (a mass of 0 makes the link massless)",
+                    i.ixx, i.iyy, i.izz
+                ),
+            });
+        }
+        let inertial = (m > 0.0).then(|| {
             let i = &l.inertial.inertia;
             Inertial {
                 link_from_com: pose_xyz_rpy(l.inertial.origin.xyz.0, l.inertial.origin.rpy.0),
@@ -769,6 +792,32 @@ mod tests {
         assert_eq!(m.links[0].name, "panda_link0");
         for j in &m.joints {
             assert!(m.links[j.parent].parent_joint.is_none() || j.parent < j.child);
+        }
+    }
+
+    #[test]
+    fn negative_mass_inertia_velocity_or_effort_is_refused_by_name() {
+        let cases = [
+            (
+                "<mass value=\"4.971\"/>",
+                "<mass value=\"-4.971\"/>",
+                "mass=-4.971",
+            ),
+            ("ixx=\"0.07\"", "ixx=\"-0.07\"", "ixx=-0.07"),
+            (
+                "velocity=\"2.175\"",
+                "velocity=\"-2.175\"",
+                "velocity=-2.175",
+            ),
+            ("effort=\"87\"", "effort=\"-87\"", "effort=-87"),
+        ];
+        for (from, to, named) in cases {
+            assert!(PANDA_URDF.contains(from), "{from}");
+            let text = PANDA_URDF.replacen(from, to, 1);
+            let e = RobotModel::from_urdf_str(&text, Path::new("p.urdf"), None)
+                .expect_err(named)
+                .to_string();
+            assert!(e.contains("p.urdf") && e.contains(named), "{e}");
         }
     }
 
