@@ -795,6 +795,13 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                     eprintln!("grasp-eval: {i}/{n} images, top-1 {acc:.3}");
                 }
             })?;
+            if report.images == 0 {
+                bail!(
+                    "{}: none of the split's {} validation images has a ground-truth rectangle (an empty cpos.txt or grasps.txt), so none can be scored",
+                    data.display(),
+                    val.len()
+                );
+            }
             println!(
                 "accuracy_top1 {:.4}  accuracy_top5 {:.4}  images {}  ({:.1} ms/image)",
                 report.accuracy_top1, report.accuracy_top5, report.images, report.ms_per_image

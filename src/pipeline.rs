@@ -454,8 +454,8 @@ impl<'m> Pipeline<'m> {
         Ok(())
     }
 
-    /// An eye frame must hold both cameras' images of each of the rig's eyes: one of
-    /// other images would pair the wrong ones.
+    /// An eye frame must hold both cameras' images of each of the rig's eyes: a frame
+    /// with any other count would pair the wrong images.
     fn check_eye_frame(&self, frame: &EyeFrame) -> Result<(), PipelineError> {
         let eyes = self.calib.tracker.eyes.len();
         if frame.images.len() != 2 * eyes {

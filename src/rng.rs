@@ -70,8 +70,9 @@ impl Rng {
         (r * c, r * s)
     }
 
-    /// Standard normal by Marsaglia and Tsang's ziggurat (128 layers, Doornik's
-    /// variant: one 64-bit draw gives the uniform and the layer). Box-Muller
+    /// Standard normal by Marsaglia and Tsang's ziggurat (128 layers, with Doornik's
+    /// tables and wedge test; the uniform and the layer come from disjoint bits of
+    /// one 64-bit draw, so they are independent). Box-Muller
     /// needs a logarithm, a square root, a sine and a cosine for every pair:
     /// this is about four times faster (5 ns against 19 ns a normal, using both
     /// of each pair), for the D435i model's 300 000 a frame. A different stream

@@ -293,10 +293,11 @@ impl Scene {
                 t.friction
             )));
         }
-        // The Panda's base stands on z = 0 and reaches about 0.85 m.
-        if !(-1.0..=1.5).contains(&t.top_z) {
+        // The Panda reaches about 0.85 m from its base.
+        let base_z = file.robot.base.xyz[2];
+        if !(-1.0..=1.5).contains(&(t.top_z - base_z)) {
             return Err(bad(format!(
-                "table.top_z = {} m: must be in [-1, 1.5] (the robot's base is at z = 0)",
+                "table.top_z = {} m: must be within 1 m below and 1.5 m above the robot's base (z = {base_z} m)",
                 t.top_z
             )));
         }
@@ -319,7 +320,8 @@ impl Scene {
                 l.ambient
             )));
         }
-        if l.direction.iter().map(|v| v * v).sum::<f64>() < 1e-12 {
+        let norm2 = l.direction.iter().map(|v| v * v).sum::<f64>();
+        if !(norm2.is_finite() && norm2 >= 1e-12) {
             return Err(bad(format!(
                 "lighting.direction = {:?}: must not be zero",
                 l.direction

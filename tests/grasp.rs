@@ -226,6 +226,9 @@ fn bad_models_and_inputs_give_clear_errors() {
     let m = GraspFormer::init(&cfg, &vm, &dev).unwrap();
     let good = d.join("good.safetensors");
     save(&vm, &cfg, &good).unwrap();
+    // The weights are as readable as the config beside them (not safetensors' 0600).
+    let mode = |p: &std::path::Path| std::fs::metadata(p).unwrap().permissions();
+    assert_eq!(mode(&good), mode(&good.with_extension("json")));
     let loaded = GraspFormer::load(&good, &dev).unwrap();
     let x = Tensor::randn(0f32, 1.0, (1, 4, 64, 64), &dev).unwrap();
     let a = m

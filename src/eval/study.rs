@@ -321,11 +321,11 @@ pub struct StudyContext {
     pub scene_camera: bool,
 }
 
-fn category_of(scene: &Scene, name: &str) -> String {
-    scene
-        .object(name)
-        .map(|(_, o)| o.def.category.as_str().to_owned())
-        .unwrap_or_default()
+fn category_of(scene: &Scene, name: &str) -> Result<String> {
+    match scene.object(name) {
+        Some((_, o)) => Ok(o.def.category.as_str().to_owned()),
+        None => bail!("the trial's object `{name}` is not in the study's scene"),
+    }
 }
 
 /// An object's bounding box (world).
@@ -625,7 +625,7 @@ impl StudyContext {
             seed: spec.seed,
             config_hash: self.config_hash.clone(),
             object: names[target].clone(),
-            category: category_of(&self.scene, &names[target]),
+            category: category_of(&self.scene, &names[target])?,
             distractors: names[1..].to_vec(),
             selected,
             detected,

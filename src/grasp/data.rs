@@ -263,20 +263,44 @@ pub fn write_cornell(
     Ok(written)
 }
 
+/// The smallest image side a grasp dataset may hold (the network's smallest crop).
+const MIN_SIDE_PX: u32 = 16;
+
 fn load_rgb(path: &Path) -> Result<(usize, usize, Vec<u8>), DataError> {
     let img = image::open(path).map_err(|e| file_err(path, e))?.to_rgb8();
+    if img.width() < MIN_SIDE_PX || img.height() < MIN_SIDE_PX {
+        return Err(file_err(
+            path,
+            format!(
+                "the image is {}x{}: each side must be at least {MIN_SIDE_PX} pixels",
+                img.width(),
+                img.height()
+            ),
+        ));
+    }
     Ok((img.width() as usize, img.height() as usize, img.into_raw()))
 }
 
-fn load_depth_png(path: &Path, w: usize, h: usize) -> Result<Vec<f32>, DataError> {
+/// A 16-bit greyscale PNG of millimetres, the size of the colour image `colour` (w x h).
+fn load_depth_png(path: &Path, colour: &Path, w: usize, h: usize) -> Result<Vec<f32>, DataError> {
     let img = image::open(path).map_err(|e| file_err(path, e))?;
+    if img.color() != image::ColorType::L16 {
+        return Err(file_err(
+            path,
+            format!(
+                "depth must be a 16-bit greyscale PNG of millimetres, not {:?} (an 8-bit image would be read as wrong depths)",
+                img.color()
+            ),
+        ));
+    }
     if img.width() as usize != w || img.height() as usize != h {
         return Err(file_err(
             path,
             format!(
-                "depth is {}x{}, the colour image {w}x{h}",
+                "depth is {}x{}, but the colour image {} is {w}x{h}",
                 img.width(),
-                img.height()
+                img.height(),
+                colour.display()
             ),
         ));
     }
@@ -400,11 +424,12 @@ impl Entry {
         let s = self.stem.display().to_string();
         match self.format {
             Format::Cornell => {
-                let (w, h, rgb) = load_rgb(Path::new(&format!("{s}r.png")))?;
+                let rpng = PathBuf::from(format!("{s}r.png"));
+                let (w, h, rgb) = load_rgb(&rpng)?;
                 let dpng = PathBuf::from(format!("{s}d.png"));
                 let pcd = PathBuf::from(format!("{s}.txt"));
                 let depth_m = if dpng.exists() {
-                    load_depth_png(&dpng, w, h)?
+                    load_depth_png(&dpng, &rpng, w, h)?
                 } else if pcd.exists() {
                     read_pcd_depth(&pcd, w, h)?
                 } else {
@@ -434,13 +459,17 @@ impl Entry {
                 })
             }
             Format::Jacquard => {
-                let (w, h, rgb) = load_rgb(Path::new(&format!("{s}RGB.png")))?;
+                let rgb_path = PathBuf::from(format!("{s}RGB.png"));
+                let (w, h, rgb) = load_rgb(&rgb_path)?;
                 let dp = PathBuf::from(format!("{s}perfect_depth.tiff"));
                 let (dw, dh, depth_m) = read_tiff_f32(&dp)?;
                 if (dw, dh) != (w, h) {
                     return Err(file_err(
                         &dp,
-                        format!("depth is {dw}x{dh}, the colour image {w}x{h}"),
+                        format!(
+                            "depth is {dw}x{dh}, but the colour image {} is {w}x{h}",
+                            rgb_path.display()
+                        ),
                     ));
                 }
                 let pos = read_jacquard_grasps(Path::new(&format!("{s}grasps.txt")))?;
@@ -490,6 +519,13 @@ fn walk(dir: &Path, depth: usize, out: &mut Vec<PathBuf>) -> Result<(), DataErro
     paths.sort();
     for p in paths {
         if p.is_dir() {
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy())
+                .unwrap_or_default();
+            if name.ends_with("cpos.txt") || name.ends_with("_grasps.txt") {
+                return Err(file_err(&p, "a folder where a rectangle file belongs"));
+            }
             if depth > 0 {
                 walk(&p, depth - 1, out)?;
             }
@@ -572,6 +608,24 @@ impl Dataset {
             if let Some(t) = splits.targets.get(&e.name) {
                 e.object = t.clone();
             }
+        }
+        // Names in splits.json that no image has: a typo, or images taken out since.
+        let known: std::collections::HashSet<&str> =
+            entries.iter().map(|e| e.name.as_str()).collect();
+        let unknown: std::collections::BTreeSet<&str> = splits
+            .image_val
+            .iter()
+            .chain(&splits.object_val)
+            .chain(splits.targets.keys())
+            .map(String::as_str)
+            .filter(|n| !known.contains(n))
+            .collect();
+        if let Some(first) = unknown.first() {
+            eprintln!(
+                "warning: {}: {} name(s) no image of the dataset has, such as `{first}`; they are left out",
+                sp.display(),
+                unknown.len()
+            );
         }
         Ok(Self {
             root: root.to_path_buf(),
@@ -681,6 +735,38 @@ mod tests {
         let ds = Dataset::open(&d).unwrap();
         let objects: Vec<&str> = ds.entries.iter().map(|e| e.object.as_str()).collect();
         assert_eq!(objects, ["run0", "mug"]);
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn tiny_images_8_bit_depth_and_folders_for_rectangles_are_refused() {
+        let d = std::env::temp_dir().join(format!("gg-badimages-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        write_cornell(&d, 3, &sample("pcd0003"), false).unwrap();
+        let ds = Dataset::open(&d).unwrap();
+        // 8-bit depth would read as wrong depths.
+        image::GrayImage::new(32, 24)
+            .save(d.join("pcd0003d.png"))
+            .unwrap();
+        let e = ds.entries[0].load().unwrap_err().to_string();
+        assert!(e.contains("pcd0003d.png") && e.contains("16-bit"), "{e}");
+        // A depth of another size names the colour image too.
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::new(30, 24)
+            .save(d.join("pcd0003d.png"))
+            .unwrap();
+        let e = ds.entries[0].load().unwrap_err().to_string();
+        assert!(
+            e.contains("pcd0003d.png") && e.contains("pcd0003r.png"),
+            "{e}"
+        );
+        image::RgbImage::new(1, 1)
+            .save(d.join("pcd0003r.png"))
+            .unwrap();
+        let e = ds.entries[0].load().unwrap_err().to_string();
+        assert!(e.contains("pcd0003r.png") && e.contains("1x1"), "{e}");
+        std::fs::create_dir_all(d.join("pcd0004cpos.txt")).unwrap();
+        let e = Dataset::open(&d).unwrap_err().to_string();
+        assert!(e.contains("pcd0004cpos.txt") && e.contains("folder"), "{e}");
         std::fs::remove_dir_all(&d).unwrap();
     }
 

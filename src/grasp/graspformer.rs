@@ -361,6 +361,12 @@ pub fn save(
     let json = serde_json::to_string_pretty(config).map_err(|e| werr(path, e.to_string()))?;
     crate::io::write_atomic(&config_path(path), json.as_bytes())
         .map_err(|e| werr(&config_path(path), e.to_string()))?;
+    // safetensors writes through a private temporary file (mode 0600 on Unix): give
+    // the weights the mode the config got from a plain create, the umask's.
+    let mode = std::fs::metadata(config_path(path)).map(|m| m.permissions());
+    if let Ok(mode) = mode {
+        std::fs::set_permissions(path, mode).map_err(|e| werr(path, e.to_string()))?;
+    }
     Ok(())
 }
 

@@ -273,9 +273,10 @@ impl Rig {
                         "{name} and {other} are less than 1 mm apart: each LED needs its own place"
                     )));
                 }
-                if let Some(c) = e
-                    .cameras
+                if let Some(c) = file
+                    .eyes
                     .iter()
+                    .flat_map(|e| &e.cameras)
                     .find(|c| (Point3::from(c.position) - p).norm() < MIN_SEPARATION_M)
                 {
                     return Err(bad(format!(
