@@ -373,6 +373,24 @@ fn default_threads() -> usize {
 }
 
 /// Parses flags and runs; errors are printed by `main` with their causes.
+/// An error and its causes on one line, as `{:#}` prints them, but leaving out a cause
+/// whose text the message already holds (errors that print their source, as most of
+/// ours do, would otherwise show an OS error twice).
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let part = cause.to_string();
+        if text.contains(&part) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&part);
+    }
+    text
+}
+
 pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
     let cli = match Cli::try_parse_from(args) {
         Ok(c) => c,
@@ -1570,6 +1588,24 @@ fn print_table(r: &ScriptedReport) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_error_that_prints_its_source_shows_it_once() {
+        let os = std::io::Error::from(std::io::ErrorKind::NotFound);
+        let shown = os.to_string();
+        #[derive(Debug, thiserror::Error)]
+        #[error("s.toml: cannot read: {source}")]
+        struct Read {
+            source: std::io::Error,
+        }
+        let e = anyhow::Error::new(Read { source: os }).context("loading the scene");
+        assert_eq!(
+            error_text(&e),
+            format!("loading the scene: s.toml: cannot read: {shown}")
+        );
+        let plain = anyhow::anyhow!("inner").context("outer");
+        assert_eq!(error_text(&plain), "outer: inner");
+    }
 
     #[test]
     fn eye_cameras_must_stream_the_size_the_head_rig_models() {

@@ -8,7 +8,7 @@ fn main() -> ExitCode {
     match gazegrasp::cli::run(std::env::args_os()) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", gazegrasp::cli::error_text(&e));
             ExitCode::from(2)
         }
     }
