@@ -373,6 +373,37 @@ fn default_threads() -> usize {
 }
 
 /// Parses flags and runs; errors are printed by `main` with their causes.
+/// `record` never writes over a session: a finished one (with its `pick.json`) or the
+/// partial one a failed recording leaves behind, kept for a look.
+fn refuse_recorded(out: &Path) -> Result<()> {
+    let events = out.join("events.jsonl");
+    if !events.exists() {
+        return Ok(());
+    }
+    if out.join("pick.json").exists() {
+        bail!(
+            "{}: a session is already recorded here; choose another folder",
+            events.display()
+        );
+    }
+    bail!(
+        "{}: a partial session is here (a recording that failed before its pick.json was written); remove {} or choose another folder",
+        events.display(),
+        out.display()
+    )
+}
+
+fn partial_note(out: &Path) -> String {
+    if out.join("events.jsonl").exists() {
+        format!(
+            "recording into {} failed; what was recorded stays there (no pick.json)",
+            out.display()
+        )
+    } else {
+        format!("recording into {} failed", out.display())
+    }
+}
+
 /// An error and its causes on one line, as `{:#}` prints them, but leaving out a cause
 /// whose text the message already holds (errors that print their source, as most of
 /// ours do, would otherwise show an OS error twice).
@@ -484,13 +515,9 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             if scene.is_some() {
                 bail!("--scene and --rig: the rig file says which rig to record");
             }
-            if out.join("events.jsonl").exists() {
-                bail!(
-                    "{}: a session is already recorded here; choose another folder",
-                    out.join("events.jsonl").display()
-                );
-            }
-            let pick = pick_on_rig(&rig, &model, Some(out.clone()), object, seed)?;
+            refuse_recorded(&out)?;
+            let pick = pick_on_rig(&rig, &model, Some(out.clone()), object, seed)
+                .with_context(|| partial_note(&out))?;
             crate::io::write_json(&out.join("pick.json"), &pick)?;
             println!(
                 "recorded {}; gaze point {:?}",
@@ -507,6 +534,7 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
             model,
             rig: None,
         } => {
+            refuse_recorded(&out)?;
             let scene = match scene {
                 Some(p) => Scene::load(&p, None)?,
                 None => embedded_scene()?,
@@ -515,7 +543,8 @@ pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
                 record: Some(out.clone()),
                 ..SimRigSetup::default()
             };
-            let (row, pick) = sim_pick(scene, object, seed, &model, setup)?;
+            let (row, pick) =
+                sim_pick(scene, object, seed, &model, setup).with_context(|| partial_note(&out))?;
             crate::io::write_json(&out.join("pick.json"), &pick)?;
             crate::io::write_json(&out.join("trial.json"), &row)?;
             println!(

@@ -155,6 +155,14 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
         &["events.jsonl", "already recorded"],
     );
     assert_eq!(json(&rec.join("pick.json")), live);
+    // Without its pick.json (a recording that failed) it is a partial session, kept.
+    let aside = d.join("pick.json.aside");
+    std::fs::rename(rec.join("pick.json"), &aside).unwrap();
+    fails_with(
+        &["record", "--out", rec.to_str().unwrap()],
+        &["events.jsonl", "a partial session is here", "remove"],
+    );
+    std::fs::rename(&aside, rec.join("pick.json")).unwrap();
 
     // A recording whose head pose was moved no longer matches: the replay notices.
     let events = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
