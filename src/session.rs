@@ -530,6 +530,88 @@ pub struct Replay {
 /// Commands must match the recording to this (they are computed from the same inputs).
 const COMMAND_TOLERANCE: f64 = 1e-9;
 
+/// What a recorded event must hold for the pipeline to take it as a device's reading:
+/// finite numbers, unit quaternions, intrinsics a camera could have, an arm state of the
+/// session's degrees of freedom, and two images an eye.
+fn check_event(e: &Event, dof: usize) -> Result<(), String> {
+    let finite = |what: &str, v: &[f64]| {
+        if v.iter().all(|x| x.is_finite()) {
+            Ok(())
+        } else {
+            Err(format!("{what} {v:?} is not finite"))
+        }
+    };
+    let pose = |what: &str, a: &[f64; 7]| {
+        finite(what, a)?;
+        let norm = a[3..].iter().map(|x| x * x).sum::<f64>().sqrt();
+        if (norm - 1.0).abs() > 1e-6 {
+            return Err(format!(
+                "{what} {a:?}: its quaternion has norm {norm}, not 1"
+            ));
+        }
+        Ok(())
+    };
+    let intrinsics = |k: &Intrinsics| {
+        let sane = (1..=8192).contains(&k.width)
+            && (1..=8192).contains(&k.height)
+            && k.fx > 0.0
+            && k.fy > 0.0
+            && k.fx.is_finite()
+            && k.fy.is_finite()
+            && k.cx.is_finite()
+            && k.cy.is_finite();
+        if sane {
+            Ok(())
+        } else {
+            Err(format!(
+                "intrinsics {k:?}: the size must be 1..=8192 pixels and fx, fy positive"
+            ))
+        }
+    };
+    match e {
+        Event::Rgbd { intrinsics: k, .. } => intrinsics(k),
+        Event::Eyes { time_s, images } => {
+            finite("time_s", &[*time_s])?;
+            if images.len() == 2 || images.len() == 4 {
+                Ok(())
+            } else {
+                Err(format!(
+                    "{} images; a head rig gives 2 (one eye) or 4 (two eyes)",
+                    images.len()
+                ))
+            }
+        }
+        Event::Head { pose: a } => pose("pose", a),
+        Event::Target { point } => point.map_or(Ok(()), |p| finite("point", &p)),
+        Event::State {
+            q,
+            dq,
+            gripper_width_m,
+            gripper_speed_mps,
+            time_s,
+        } => {
+            if q.len() != dof || dq.len() != dof {
+                return Err(format!(
+                    "q has {} and dq {} values; the session's arm has {dof} degrees of freedom",
+                    q.len(),
+                    dq.len()
+                ));
+            }
+            finite("q", q)?;
+            finite("dq", dq)?;
+            finite(
+                "gripper width, speed and time",
+                &[*gripper_width_m, *gripper_speed_mps, *time_s],
+            )
+        }
+        Event::Scene { frame: Some(f) } => {
+            intrinsics(&f.intrinsics)?;
+            pose("head_from_camera", &f.head_from_camera)
+        }
+        _ => Ok(()),
+    }
+}
+
 impl Replay {
     /// A whole rig: every call must come in the recorded order.
     pub fn open(dir: &Path) -> Result<Self, DriverError> {
@@ -566,6 +648,13 @@ impl Replay {
                 }
                 Err(e) => return Err(io_err("replay", &p, format!("line {}: {e}", n + 1))),
             };
+            if let Err(why) = check_event(&e, header.dof) {
+                return Err(io_err(
+                    "replay",
+                    &p,
+                    format!("line {}: `{}` event: {why}", n + 1, e.name()),
+                ));
+            }
             let stream = match (&e, strict) {
                 (_, true) => "all",
                 (Event::Error { call: Some(c), .. }, false) => stream_of(c),
@@ -932,6 +1021,67 @@ mod tests {
     use super::*;
 
     #[test]
+    fn events_no_device_could_give_are_refused_naming_the_line() {
+        let dir = std::env::temp_dir().join(format!("gg-session-events-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        std::fs::write(
+            dir.join("session.json"),
+            format!(
+                r#"{{"format":"{FORMAT}","version":{VERSION},"dof":9,"control_period_s":0.002}}"#
+            ),
+        )
+        .expect("header");
+        let k = Intrinsics::d435i_color();
+        let cases = [
+            (
+                Event::Head {
+                    pose: [0.0, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0],
+                },
+                "norm 2",
+            ),
+            (
+                Event::State {
+                    q: vec![0.0; 3],
+                    dq: vec![0.0; 3],
+                    gripper_width_m: 0.08,
+                    gripper_speed_mps: 0.0,
+                    time_s: 0.0,
+                },
+                "9 degrees of freedom",
+            ),
+            (
+                Event::Rgbd {
+                    rgb: "a.png".into(),
+                    depth: "a.f32".into(),
+                    intrinsics: Intrinsics { fx: 0.0, ..k },
+                    host_time_s: None,
+                },
+                "fx, fy positive",
+            ),
+            (
+                Event::Eyes {
+                    time_s: 0.0,
+                    images: vec!["a.png".into(); 3],
+                },
+                "3 images",
+            ),
+        ];
+        for (event, why) in cases {
+            let ok = Event::Tick;
+            let text = [&ok, &event]
+                .map(|e| serde_json::to_string(e).expect("json"))
+                .join("\n");
+            std::fs::write(dir.join("events.jsonl"), text + "\n").expect("events");
+            let e = Replay::open(&dir).err().expect(why).to_string();
+            assert!(
+                e.contains("events.jsonl") && e.contains("line 2") && e.contains(why),
+                "{why}: {e}"
+            );
+        }
+        std::fs::remove_dir_all(&dir).expect("cleanup");
+    }
+
+    #[test]
     fn a_recording_naming_a_frame_outside_its_folder_is_refused() {
         let dir = std::env::temp_dir().join(format!("gg-session-paths-{}", std::process::id()));
         std::fs::create_dir_all(dir.join("frames")).expect("dir");
@@ -945,7 +1095,7 @@ mod tests {
         for name in ["../secret.png", "/etc/passwd", "a/b.png"] {
             let event = Event::Eyes {
                 time_s: 0.0,
-                images: vec![name.into()],
+                images: vec![name.into(), "b.png".into()],
             };
             std::fs::write(
                 dir.join("events.jsonl"),

@@ -211,7 +211,7 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     std::fs::write(rec.join("events.jsonl"), edited.join("\n") + "\n").unwrap();
     fails_with(
         &["replay", rec.to_str().unwrap()],
-        &["an eye frame has 3 images", "need 4"],
+        &["events.jsonl", "`eyes` event: 3 images"],
     );
     let _ = std::fs::remove_dir_all(&d);
 }
