@@ -492,7 +492,7 @@ impl<'m> Pipeline<'m> {
                 if f < self.cfg.calibration_skip {
                     continue;
                 }
-                frames.push((self.observe(&frame)?, target_head));
+                frames.push((detect_all(&frame.images, &self.cfg.pupil), target_head));
             }
         }
         rig.show_target(None)?;

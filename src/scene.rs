@@ -287,12 +287,14 @@ impl Scene {
                 t.size
             )));
         }
-        if !(0.0..=3.0).contains(&t.friction) {
-            return Err(bad(format!(
-                "table.friction = {}: must be in [0, 3]",
-                t.friction
-            )));
-        }
+        let within = |field: &str, v: f64, lo: f64, hi: f64| {
+            if (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err(bad(format!("{field} = {v}: must be in [{lo}, {hi}]")))
+            }
+        };
+        within("table.friction", t.friction, 0.0, 3.0)?;
         // The Panda reaches about 0.85 m from its base.
         let base_z = file.robot.base.xyz[2];
         if !(-1.0..=1.5).contains(&(t.top_z - base_z)) {
@@ -308,18 +310,8 @@ impl Scene {
             )));
         }
         let l = &file.lighting;
-        if !(0.0..=10.0).contains(&l.intensity) {
-            return Err(bad(format!(
-                "lighting.intensity = {}: must be in [0, 10] (1 is the default)",
-                l.intensity
-            )));
-        }
-        if !(0.0..=2.0).contains(&l.ambient) {
-            return Err(bad(format!(
-                "lighting.ambient = {}: must be in [0, 2] (0.25 is the default)",
-                l.ambient
-            )));
-        }
+        within("lighting.intensity", l.intensity, 0.0, 10.0)?;
+        within("lighting.ambient", l.ambient, 0.0, 2.0)?;
         let norm2 = l.direction.iter().map(|v| v * v).sum::<f64>();
         if !(norm2.is_finite() && norm2 >= 1e-12) {
             return Err(bad(format!(
