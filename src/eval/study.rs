@@ -792,28 +792,32 @@ pub fn read_rows(path: &Path) -> Result<Vec<TrialRow>> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
     };
-    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    // (line number, text) of the rows, blank lines left out but counted.
+    let lines: Vec<(usize, &str)> = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| (i + 1, l))
+        .collect();
     let mut rows = Vec::new();
-    for (i, l) in lines.iter().enumerate() {
+    for (k, &(line, l)) in lines.iter().enumerate() {
         match serde_json::from_str::<TrialRow>(l) {
             Ok(r) if !Category::ALL.iter().any(|c| c.as_str() == r.category) => bail!(
-                "{}:{}: trial {} has category `{}`, not one of {}",
+                "{}:{line}: trial {} has category `{}`, not one of {}",
                 path.display(),
-                i + 1,
                 r.trial,
                 r.category,
                 Category::ALL.map(|c| c.as_str()).join(", ")
             ),
             Ok(r) => rows.push(r),
-            Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => {
+            Err(_) if k + 1 == lines.len() && !text.ends_with('\n') => {
                 eprintln!(
-                    "warning: {}:{}: a torn last row (an interrupted write), left out",
-                    path.display(),
-                    i + 1
+                    "warning: {}:{line}: a torn last row (an interrupted write), left out",
+                    path.display()
                 );
                 break;
             }
-            Err(e) => bail!("{}:{}: not a trial row: {e}", path.display(), i + 1),
+            Err(e) => bail!("{}:{line}: not a trial row: {e}", path.display()),
         }
     }
     Ok(rows)
@@ -1305,4 +1309,21 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Report> {
     let r = report(&scene, &model, &config, &rows, &extra);
     write_report(out, &r)?;
     Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bad_row_is_named_by_its_line_blank_lines_counted() {
+        let p = std::env::temp_dir().join(format!("gg-rows-{}.jsonl", std::process::id()));
+        std::fs::write(&p, "\n\n{\"trial\": 1}\n").unwrap();
+        let e = read_rows(&p).unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("{}:3: not a trial row", p.display())),
+            "{e}"
+        );
+        std::fs::remove_file(&p).unwrap();
+    }
 }
