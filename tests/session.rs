@@ -10,6 +10,26 @@ fn json(path: &std::path::Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).expect("readable")).expect("json")
 }
 
+/// `events` (JSON lines) with `edit` applied to the first event named `name`, which
+/// must be there.
+fn edit_first(events: &str, name: &str, edit: impl FnOnce(&mut Value)) -> String {
+    let mut edit = Some(edit);
+    let lines: Vec<String> = events
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            if v["event"] == name {
+                if let Some(f) = edit.take() {
+                    f(&mut v);
+                }
+            }
+            v.to_string()
+        })
+        .collect();
+    assert!(edit.is_none(), "no `{name}` event");
+    lines.join("\n") + "\n"
+}
+
 #[test]
 fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     let d = tmp("session", "replay");
@@ -166,21 +186,11 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
 
     // A recording whose head pose was moved no longer matches: the replay notices.
     let events = std::fs::read_to_string(rec.join("events.jsonl")).unwrap();
-    let mut moved = false;
-    let edited: Vec<String> = events
-        .lines()
-        .map(|l| {
-            let mut v: Value = serde_json::from_str(l).unwrap();
-            if !moved && v["event"] == "head" {
-                let x = v["pose"][0].as_f64().unwrap();
-                v["pose"][0] = Value::from(x + 0.05);
-                moved = true;
-            }
-            v.to_string()
-        })
-        .collect();
-    assert!(moved);
-    std::fs::write(rec.join("events.jsonl"), edited.join("\n") + "\n").unwrap();
+    let edited = edit_first(&events, "head", |v| {
+        let x = v["pose"][0].as_f64().unwrap();
+        v["pose"][0] = Value::from(x + 0.05);
+    });
+    std::fs::write(rec.join("events.jsonl"), edited).unwrap();
     let (code, out, err) = gazegrasp(&[
         "replay",
         rec.to_str().unwrap(),
@@ -195,20 +205,10 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
     }
 
     // An eye frame with one image too few is refused, not paired wrongly.
-    let mut cut = false;
-    let edited: Vec<String> = events
-        .lines()
-        .map(|l| {
-            let mut v: Value = serde_json::from_str(l).unwrap();
-            if !cut && v["event"] == "eyes" {
-                v["images"].as_array_mut().unwrap().pop();
-                cut = true;
-            }
-            v.to_string()
-        })
-        .collect();
-    assert!(cut);
-    std::fs::write(rec.join("events.jsonl"), edited.join("\n") + "\n").unwrap();
+    let edited = edit_first(&events, "eyes", |v| {
+        v["images"].as_array_mut().unwrap().pop();
+    });
+    std::fs::write(rec.join("events.jsonl"), edited).unwrap();
     fails_with(
         &["replay", rec.to_str().unwrap()],
         &["events.jsonl", "`eyes` event: 3 images"],

@@ -238,19 +238,6 @@ impl Rig {
                 ));
             }
             // Every LED of the eye lights it, so each camera sees all glints.
-            let all_leds: Vec<Point3<f64>> = e
-                .cameras
-                .iter()
-                .flat_map(|c| c.leds.iter().map(|l| Point3::from(*l)))
-                .collect();
-            if all_leds.len() > 4 {
-                return Err(bad(format!(
-                    "eyes[{ei}]: at most 4 LEDs per eye, got {}",
-                    all_leds.len()
-                )));
-            }
-            // Two LEDs in one place make one glint of two, and an LED cannot sit
-            // in a camera's lens.
             let led_names: Vec<(String, Point3<f64>)> = e
                 .cameras
                 .iter()
@@ -264,6 +251,15 @@ impl Rig {
                     })
                 })
                 .collect();
+            let all_leds: Vec<Point3<f64>> = led_names.iter().map(|(_, p)| *p).collect();
+            if all_leds.len() > 4 {
+                return Err(bad(format!(
+                    "eyes[{ei}]: at most 4 LEDs per eye, got {}",
+                    all_leds.len()
+                )));
+            }
+            // Two LEDs in one place make one glint of two, and an LED cannot sit
+            // in a camera's lens.
             for (a, (name, p)) in led_names.iter().enumerate() {
                 if let Some((other, _)) = led_names[a + 1..]
                     .iter()
