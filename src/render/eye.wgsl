@@ -16,21 +16,33 @@ struct EyeUniform {
     axis: vec4<f32>,       // optical axis, iris radius
     lid: vec4<f32>,        // shell radius, upper deg, lower deg, openness
     optics: vec4<f32>,     // refractive index, exposure, noise sigma, blur spread
-    misc: vec4<f32>,       // led count (= LEDS), glint gain, led radius, iris seed
+    misc: vec4<f32>,       // led count, glint gain, led radius, iris seed
     lidf: vec4<f32>,       // upper follow, lower follow, gaze elevation deg
-    leds: array<vec4<f32>, 4>,
+    iris_u: vec4<f32>,     // two unit vectors across the optical axis, for the
+    iris_v: vec4<f32>,     // iris fibres' angle
+    // The LEDs: position, and 1 (0 for a camera with fewer than four).
+    led0: vec4<f32>,
+    led1: vec4<f32>,
+    led2: vec4<f32>,
+    led3: vec4<f32>,
 };
 
 // A uniform buffer: lavapipe (Mesa 22.3) reads a storage buffer lane by lane, which
 // made this shader more than three times slower. Lavapipe also compiles a variant of
 // a shader for each new value of a uniform that decides a branch or a loop's end by
 // itself (keeping each, about 2 MB), so no branch or loop here may depend on `u`
-// alone: the loops' counts are the pipeline constants below, fixed per pipeline.
+// alone: the sample loops' count is the pipeline constant below, fixed per pipeline.
 @group(0) @binding(0) var<uniform> u: EyeUniform;
 
-// Samples per pixel along each axis, and the number of LEDs.
+// Lavapipe reads every uniform at every use as eight loads, one per lane, checked
+// against the buffer's size. The fragment shader copies the uniform here once; the
+// samples read the copy. (And it runs every branch of a shader under lane masks, so
+// what follows computes each surface's terms and selects between them: the same work,
+// with no masked stores.)
+var<private> U: EyeUniform;
+
+// Samples per pixel along each axis.
 override SAMPLES: u32 = 2u;
-override LEDS: u32 = 4u;
 
 const SKIN: u32 = 1u;
 const LASH: u32 = 2u;
@@ -44,45 +56,54 @@ fn hash2(p: vec2<f32>) -> f32 {
     return fract((r.x + r.y) * r.z);
 }
 
+// Distance along the unit ray to the sphere's near side, -1 where the ray misses it.
 fn ray_sphere(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> f32 {
     let oc = o - c;
     let b = dot(oc, d);
     let disc = b * b - (dot(oc, oc) - r * r);
-    if (disc < 0.0) { return -1.0; }
-    return -b - sqrt(disc);
+    return select(-b - sqrt(max(disc, 0.0)), -1.0, disc < 0.0);
 }
 
-fn lid_open(p: vec3<f32>) -> vec2<f32> {
-    // Returns (inside fissure as 0/1, lash darkness).
-    let v = p - u.eye.xyz;
+// Whether a point of the lid shell lies in the fissure between the lids, and whether
+// a lash covers it.
+fn lid_open(p: vec3<f32>) -> vec2<bool> {
+    let v = p - U.eye.xyz;
     let az = degrees(atan2(v.y, v.x));
     let el = degrees(asin(clamp(v.z / length(v), -1.0, 1.0)));
     let s = (az / 45.0) * (az / 45.0);
-    let up = u.lid.y * (1.0 - s) + u.lidf.x * u.lidf.z;
-    let lo = u.lid.z * (1.0 - s) + u.lidf.y * u.lidf.z;
+    let up = U.lid.y * (1.0 - s) + U.lidf.x * U.lidf.z;
+    let lo = U.lid.z * (1.0 - s) + U.lidf.y * U.lidf.z;
     let mid = 0.5 * (up + lo) - 4.0;
-    let o = clamp(u.lid.w, 0.0, 1.0);
+    let o = clamp(U.lid.w, 0.0, 1.0);
     let upper = mid + (up - mid) * o;
     let lower = mid + (lo - mid) * o;
-    let inside = select(0.0, 1.0, el < upper && el > lower);
+    let inside = el < upper && el > lower;
     // Lashes hang from the upper margin into the fissure.
-    var lash = 0.0;
     let below = upper - el;
-    if (inside > 0.5 && below < 2.2 && below > 0.0) {
-        let strand = hash2(vec2<f32>(floor(az * 2.5), 7.0));
-        if (strand > 0.55 && below < 2.2 * strand) { lash = 1.0; }
-    }
-    return vec2<f32>(inside, lash);
+    let strand = hash2(vec2<f32>(floor(az * 2.5), 7.0));
+    let lash = inside && below > 0.0 && below < 2.2 && strand > 0.55 && below < 2.2 * strand;
+    return vec2<bool>(inside, lash);
+}
+
+// Irradiance at x (normal n) from one LED of weight w.
+fn led_irradiance(led: vec4<f32>, x: vec3<f32>, n: vec3<f32>) -> f32 {
+    let l = led.xyz - x;
+    let inv = inverseSqrt(dot(l, l));
+    return led.w * max(dot(n, l) * inv, 0.0) * 250.0 * inv * inv;
 }
 
 fn irradiance(x: vec3<f32>, n: vec3<f32>) -> f32 {
-    var e = 0.0;
-    for (var i = 0u; i < LEDS; i++) {
-        let l = u.leds[i].xyz - x;
-        let d2 = dot(l, l);
-        e += max(dot(n, l * inverseSqrt(d2)), 0.0) * 250.0 / d2;
-    }
-    return e;
+    return led_irradiance(U.led0, x, n) + led_irradiance(U.led1, x, n)
+        + led_irradiance(U.led2, x, n) + led_irradiance(U.led3, x, n);
+}
+
+// One LED's glint: the ray reflected at s (direction r) passing near the LED.
+fn led_glint(led: vec4<f32>, s: vec3<f32>, r: vec3<f32>) -> f32 {
+    let to_l = led.xyz - s;
+    let along = dot(to_l, r);
+    let miss2 = max(dot(to_l, to_l) - along * along, 0.0);
+    let sigma = U.misc.z;
+    return select(0.0, led.w * exp(-miss2 / (sigma * sigma)), along > 0.0);
 }
 
 struct Hit {
@@ -91,96 +112,67 @@ struct Hit {
     glint: f32,
 };
 
-// Lavapipe runs a fragment shader's branches under lane masks, each lane through every
-// branch its group takes, so the lid test and the LEDs' irradiance, the costly parts, are
-// done once per sample: each surface sets the point lit, its normal and the terms of its
-// value, k * irradiance + c + c2.
 fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     var h: Hit;
-    h.glint = 0.0;
     let ambient = 0.04;
-    let axis = u.axis.xyz;
+    let axis = U.axis.xyz;
     // The lids are a shell hugging the eyeball; the cornea bulges through
     // the fissure between them. Whichever is met first decides.
-    let t_lid = ray_sphere(o, d, u.eye.xyz, u.lid.x);
-    var tc = ray_sphere(o, d, u.cornea.xyz, u.cornea.w);
-    let s = o + d * tc;
-    let on_cap = tc > 0.0 && length(s - u.eye.xyz) >= u.eye.w;
-    if (!on_cap) { tc = -1.0; }
-    let bulge_first = tc > 0.0 && (t_lid < 0.0 || tc < t_lid);
-    if (!bulge_first && t_lid <= 0.0) {
-        h.value = 0.3 + ambient;
-        h.label = SKIN;
-        return h;
-    }
+    let t_lid = ray_sphere(o, d, U.eye.xyz, U.lid.x);
+    let tc0 = ray_sphere(o, d, U.cornea.xyz, U.cornea.w);
+    let s = o + d * tc0;
+    let from_eye = s - U.eye.xyz;
+    let on_cap = tc0 > 0.0 && dot(from_eye, from_eye) >= U.eye.w * U.eye.w;
+    let bulge_first = on_cap && (t_lid < 0.0 || tc0 < t_lid);
+    let background = !bulge_first && t_lid <= 0.0;
     let lp = select(o + d * t_lid, s, bulge_first);
     let lid = lid_open(lp);
-    var p = lp;
-    var n = normalize(lp - u.eye.xyz);
-    var k = 0.0;
-    var c = ambient;
-    var c2 = 0.0;
-    h.label = SKIN;
-    if (lid.y > 0.5) {
-        k = 0.05;
-        c = 0.02;
-        h.label = LASH;
-    } else if (lid.x < 0.5) {
-        let tex = 0.9 + 0.2 * hash2(floor(lp.yz * 4.0));
-        k = 0.35 * tex;
-    } else if (tc > 0.0) {
-        p = s;
-        n = (s - u.cornea.xyz) / u.cornea.w;
-        // Glints: the reflected ray passing near an LED.
-        let r = reflect(d, n);
-        var g = 0.0;
-        for (var i = 0u; i < LEDS; i++) {
-            let to_l = u.leds[i].xyz - s;
-            let along = dot(to_l, r);
-            if (along > 0.0) {
-                let miss = length(to_l - r * along);
-                let sigma = u.misc.z;
-                g += exp(-(miss * miss) / (sigma * sigma));
-            }
-        }
-        let rd = refract(d, n, 1.0 / u.optics.x);
-        let denom = dot(rd, axis);
-        var base = 0.55;
-        var label = SCLERA;
-        if (abs(denom) > 1e-6) {
-            let tp = dot(u.pupil.xyz - s, axis) / denom;
-            let q = s + rd * tp;
-            let rq = length(q - u.pupil.xyz);
-            if (rq < u.pupil.w) {
-                base = 0.03;
-                label = PUPIL;
-            } else if (rq < u.axis.w) {
-                // Radial fibres and a darker collarette.
-                let rel = q - u.pupil.xyz;
-                let b1 = normalize(cross(axis, vec3<f32>(0.0, 0.0, 1.0)));
-                let b2 = cross(axis, b1);
-                let ang = atan2(dot(rel, b2), dot(rel, b1));
-                let fib = hash2(vec2<f32>(floor(ang * 40.0), u.misc.w));
-                let ring = smoothstep(u.pupil.w, u.pupil.w + 0.8, rq);
-                base = (0.26 + 0.14 * fib) * (0.75 + 0.25 * ring);
-                label = IRIS;
-            }
-        }
-        k = base;
-        c2 = u.misc.y * g;
-        h.label = label;
-        h.glint = select(0.0, 1.0, g > 0.5);
-    } else {
-        let te = ray_sphere(o, d, u.eye.xyz, u.eye.w);
-        if (te > 0.0) {
-            p = o + d * te;
-            n = normalize(p - u.eye.xyz);
-            let vein = hash2(floor(p.yz * 3.0));
-            k = 0.5 + 0.1 * vein;
-            h.label = SCLERA;
-        }
-    }
-    h.value = k * irradiance(p, n) + c + c2;
+    let is_lash = lid.y;
+    let is_lid = !is_lash && !lid.x;
+    let is_cornea = !is_lash && !is_lid && on_cap;
+    let is_sclera = !is_lash && !is_lid && !on_cap;
+    // The cornea: the LEDs' glints, then the refracted ray to the iris plane.
+    let nc = (s - U.cornea.xyz) / U.cornea.w;
+    let r = reflect(d, nc);
+    let g = led_glint(U.led0, s, r) + led_glint(U.led1, s, r) + led_glint(U.led2, s, r)
+        + led_glint(U.led3, s, r);
+    let rd = refract(d, nc, 1.0 / U.optics.x);
+    let denom = dot(rd, axis);
+    let crosses = abs(denom) > 1e-6;
+    let tp = dot(U.pupil.xyz - s, axis) / select(1.0, denom, crosses);
+    let rel = s + rd * tp - U.pupil.xyz;
+    let rq = length(rel);
+    let in_pupil = crosses && rq < U.pupil.w;
+    let in_iris = crosses && !in_pupil && rq < U.axis.w;
+    // Radial fibres and a darker collarette.
+    let ang = atan2(dot(rel, U.iris_v.xyz), dot(rel, U.iris_u.xyz));
+    let fib = hash2(vec2<f32>(floor(ang * 40.0), U.misc.w));
+    let ring = smoothstep(U.pupil.w, U.pupil.w + 0.8, rq);
+    let iris = (0.26 + 0.14 * fib) * (0.75 + 0.25 * ring);
+    let cornea_k = select(select(0.55, iris, in_iris), 0.03, in_pupil);
+    let cornea_label = select(select(SCLERA, IRIS, in_iris), PUPIL, in_pupil);
+    // The sclera seen through the fissure.
+    let te = ray_sphere(o, d, U.eye.xyz, U.eye.w);
+    let pe = o + d * te;
+    let sclera = is_sclera && te > 0.0;
+    let vein = hash2(floor(pe.yz * 3.0));
+    // The lid's skin.
+    let tex = 0.9 + 0.2 * hash2(floor(lp.yz * 4.0));
+    // Each surface's point lit, normal and terms of k * irradiance + c + c2.
+    let p = select(select(lp, s, is_cornea), pe, sclera);
+    let n = select(select(normalize(lp - U.eye.xyz), nc, is_cornea), (pe - U.eye.xyz) / U.eye.w, sclera);
+    var k = select(0.0, 0.05, is_lash);
+    k = select(k, 0.35 * tex, is_lid);
+    k = select(k, cornea_k, is_cornea);
+    k = select(k, 0.5 + 0.1 * vein, sclera);
+    let c = select(ambient, 0.02, is_lash);
+    let c2 = select(0.0, U.misc.y * g, is_cornea);
+    var label = select(SKIN, LASH, is_lash);
+    label = select(label, cornea_label, is_cornea);
+    label = select(label, SCLERA, sclera);
+    h.value = select(k * irradiance(p, n) + c + c2, 0.3 + ambient, background);
+    h.label = select(label, SKIN, background);
+    h.glint = select(0.0, 1.0, is_cornea && !background && g > 0.5);
     return h;
 }
 
@@ -200,9 +192,11 @@ fn vs_full(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
 
 @fragment
 fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
+    U = u;
     let gid = vec2<u32>(u32(frag.x), u32(frag.y));
     let n = SAMPLES;
-    let spread = u.optics.w;
+    let spread = U.optics.w;
+    let inv_f = 1.0 / U.intr.xy;
     var sum = 0.0;
     var pupil = 0.0;
     var glint = 0.0;
@@ -211,9 +205,9 @@ fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
         for (var i = 0u; i < n; i++) {
             let off = (vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5;
             let px = vec2<f32>(f32(gid.x), f32(gid.y)) + off * spread;
-            let dc = normalize(vec3<f32>((px.x - u.intr.z) / u.intr.x, (px.y - u.intr.w) / u.intr.y, 1.0));
-            let d = normalize(u.cam_x.xyz * dc.x + u.cam_y.xyz * dc.y + u.cam_z.xyz * dc.z);
-            let hit = shade(u.cam_pos.xyz, d);
+            let dc = (px - U.intr.zw) * inv_f;
+            let d = normalize(U.cam_x.xyz * dc.x + U.cam_y.xyz * dc.y + U.cam_z.xyz);
+            let hit = shade(U.cam_pos.xyz, d);
             sum += hit.value;
             pupil += select(0.0, 1.0, hit.label == PUPIL);
             glint += hit.glint;
@@ -221,9 +215,9 @@ fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
         }
     }
     let k = f32(n * n);
-    var v = u.optics.y * sum / k;
+    var v = U.optics.y * sum / k;
     // Sensor noise: read noise plus shot noise.
-    let seed = vec2<f32>(f32(gid.x) + f32(u.dims.w % 1000u) * 0.37, f32(gid.y) + f32(u.dims.w / 1000u) * 0.61);
-    v += gauss(seed) * u.optics.z * (1.0 + 2.0 * sqrt(max(v, 0.0)));
+    let seed = vec2<f32>(f32(gid.x) + f32(U.dims.w % 1000u) * 0.37, f32(gid.y) + f32(U.dims.w / 1000u) * 0.61);
+    v += gauss(seed) * U.optics.z * (1.0 + 2.0 * sqrt(max(v, 0.0)));
     return vec4<f32>(clamp(v, 0.0, 1.0), pupil / k, glint / k, f32(label) / 255.0);
 }

@@ -77,15 +77,17 @@ struct EyeUniform {
     optics: [f32; 4],
     misc: [f32; 4],
     lidf: [f32; 4],
+    iris_u: [f32; 4],
+    iris_v: [f32; 4],
     leds: [[f32; 4]; 4],
 }
 
 pub(super) struct EyePipeline {
     module: wgpu::ShaderModule,
     layout: wgpu::PipelineLayout,
-    /// One pipeline per (samples per axis, LED count): both are loop bounds, fixed
-    /// when the pipeline is made (see `eye.wgsl`).
-    pipelines: Vec<((u32, u32), wgpu::RenderPipeline)>,
+    /// One pipeline per number of samples per axis: it is a loop bound, fixed when
+    /// the pipeline is made (see `eye.wgsl`).
+    pipelines: Vec<(u32, wgpu::RenderPipeline)>,
     uniform: wgpu::Buffer,
     /// The uniform's bind group, made once.
     bind: wgpu::BindGroup,
@@ -138,15 +140,13 @@ impl EyePipeline {
         }
     }
 
-    /// The pipeline for `samples` per axis and `leds` LEDs, made on first use.
+    /// The pipeline for `samples` per axis, made on first use.
     fn pipeline(
         &mut self,
         device: &wgpu::Device,
         samples: u32,
-        leds: u32,
     ) -> Result<wgpu::RenderPipeline, RenderError> {
-        let key = (samples, leds);
-        if let Some((_, p)) = self.pipelines.iter().find(|(k, _)| *k == key) {
+        if let Some((_, p)) = self.pipelines.iter().find(|(k, _)| *k == samples) {
             return Ok(p.clone());
         }
         // A full-screen fragment pass (on lavapipe as fast as the same code
@@ -168,7 +168,7 @@ impl EyePipeline {
                 module: &self.module,
                 entry_point: Some("fs_eye"),
                 compilation_options: wgpu::PipelineCompilationOptions {
-                    constants: &[("SAMPLES", samples as f64), ("LEDS", leds as f64)],
+                    constants: &[("SAMPLES", samples as f64)],
                     ..Default::default()
                 },
                 targets: &[Some(EYE_FORMAT.into())],
@@ -179,7 +179,7 @@ impl EyePipeline {
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(RenderError::Device(e.to_string()));
         }
-        self.pipelines.push((key, p.clone()));
+        self.pipelines.push((samples, p.clone()));
         Ok(p)
     }
 }
@@ -225,14 +225,24 @@ impl Renderer {
         }
         let pipe = self.eye_pipeline.as_mut().expect("made");
         let samples = s.samples.clamp(1, 8);
-        let pipeline = pipe.pipeline(&device, samples, cam.leds.len() as u32)?;
+        let pipeline = pipe.pipeline(&device, samples)?;
         let r = cam.head_from_camera.rotation.to_rotation_matrix();
         let m = r.matrix();
         let p = &eye.params;
-        let mut leds = [[0.0f32; 4]; 4];
+        // Four LEDs of weight 1, or fewer and the rest of weight 0 (placed on the
+        // first, or far off, so that their terms stay finite).
+        let spare = cam
+            .leds
+            .first()
+            .map(|l| mm3(l, 0.0))
+            .unwrap_or([0.0, 0.0, 1e4, 0.0]);
+        let mut leds = [spare; 4];
         for (i, l) in cam.leds.iter().enumerate() {
             leds[i] = mm3(l, 1.0);
         }
+        // The iris fibres' angle is measured about the optical axis from these two.
+        let iris_u = eye.optical_axis.cross(&nalgebra::Vector3::z()).normalize();
+        let iris_v = eye.optical_axis.cross(&iris_u);
         let u = EyeUniform {
             cam_x: v4(&m.column(0).into_owned(), 0.0),
             cam_y: v4(&m.column(1).into_owned(), 0.0),
@@ -271,6 +281,8 @@ impl Renderer {
                 eye.gaze_elevation_deg() as f32,
                 0.0,
             ],
+            iris_u: v4(&iris_u, 0.0),
+            iris_v: v4(&iris_v, 0.0),
             leds,
         };
         queue.write_buffer(&pipe.uniform, 0, bytemuck::bytes_of(&u));
