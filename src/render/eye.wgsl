@@ -36,12 +36,12 @@ struct EyeUniform {
 
 // Lavapipe reads every uniform at every use as eight loads, one per lane, checked
 // against the buffer's size. The fragment shader copies the uniform here once; the
-// samples read the copy. (And it runs every branch of a shader under lane masks, so
-// what follows computes each surface's terms and selects between them: the same work,
-// with no masked stores.)
+// samples read the copy. (Lavapipe runs a branch for a group of eight pixels when any
+// of them takes it, under lane masks, so `shade` computes each surface's terms and
+// selects between them: the same work, with no masked stores.)
 var<private> U: EyeUniform;
 
-// Samples per pixel along each axis.
+// Samples along each axis of a pixel that an edge crosses (see `fs_eye`).
 override SAMPLES: u32 = 2u;
 
 const SKIN: u32 = 1u;
@@ -56,6 +56,17 @@ fn hash2(p: vec2<f32>) -> f32 {
     return fract((r.x + r.y) * r.z);
 }
 
+// Value noise: the hashes of the four whole-number corners around p, blended smoothly,
+// so a texture has no edges to alias.
+fn noise2(p: vec2<f32>) -> f32 {
+    let i = floor(p);
+    let f = p - i;
+    let w = f * f * (3.0 - 2.0 * f);
+    let a = mix(hash2(i), hash2(i + vec2<f32>(1.0, 0.0)), w.x);
+    let b = mix(hash2(i + vec2<f32>(0.0, 1.0)), hash2(i + vec2<f32>(1.0, 1.0)), w.x);
+    return mix(a, b, w.y);
+}
+
 // Distance along the unit ray to the sphere's near side, -1 where the ray misses it.
 fn ray_sphere(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> f32 {
     let oc = o - c;
@@ -64,9 +75,21 @@ fn ray_sphere(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> f32 {
     return select(-b - sqrt(max(disc, 0.0)), -1.0, disc < 0.0);
 }
 
-// Whether a point of the lid shell lies in the fissure between the lids, and whether
-// a lash covers it.
-fn lid_open(p: vec3<f32>) -> vec2<bool> {
+// Where a point of the lid shell lies against the lids' margins and the lashes.
+struct Lid {
+    // In the fissure between the lids, and covered by a lash.
+    inside: bool,
+    lash: bool,
+    // Elevation above the upper and the lower margin (degrees): 0 on the margin.
+    upper: f32,
+    lower: f32,
+    // The lash strand's coordinate (strands change at whole numbers), and how far the
+    // point is from a strand's tip (0 there).
+    strand_at: f32,
+    tip: f32,
+};
+
+fn lid_at(p: vec3<f32>) -> Lid {
     let v = p - U.eye.xyz;
     let az = degrees(atan2(v.y, v.x));
     let el = degrees(asin(clamp(v.z / length(v), -1.0, 1.0)));
@@ -77,12 +100,17 @@ fn lid_open(p: vec3<f32>) -> vec2<bool> {
     let o = clamp(U.lid.w, 0.0, 1.0);
     let upper = mid + (up - mid) * o;
     let lower = mid + (lo - mid) * o;
-    let inside = el < upper && el > lower;
+    var l: Lid;
+    l.inside = el < upper && el > lower;
     // Lashes hang from the upper margin into the fissure.
     let below = upper - el;
-    let strand = hash2(vec2<f32>(floor(az * 2.5), 7.0));
-    let lash = inside && below > 0.0 && below < 2.2 && strand > 0.55 && below < 2.2 * strand;
-    return vec2<bool>(inside, lash);
+    l.strand_at = az * 2.5;
+    let strand = hash2(vec2<f32>(floor(l.strand_at), 7.0));
+    l.lash = l.inside && below > 0.0 && below < 2.2 && strand > 0.55 && below < 2.2 * strand;
+    l.upper = el - upper;
+    l.lower = el - lower;
+    l.tip = below - 2.2 * select(strand, 1.0, strand <= 0.55);
+    return l;
 }
 
 // Irradiance at x (normal n) from one LED of weight w.
@@ -110,7 +138,29 @@ struct Hit {
     value: f32,
     label: u32,
     glint: f32,
+    // What decides whether a pixel needs more than its centre sample: quantities that
+    // are 0 on an edge between surfaces or texture cells (see `fs_eye`).
+    lid_disc: f32,      // the lid shell's outline (ray-sphere discriminant)
+    cornea_disc: f32,   // the cornea sphere's outline
+    cap: f32,           // the cornea cap's border on the eyeball
+    bulge: f32,         // where the cornea passes in front of the lids
+    lid: Lid,
+    sclera_disc: f32,   // the eyeball's outline
+    pupil_edge: f32,    // the pupil's and the iris' rims, in the iris plane
+    iris_edge: f32,
+    cornea_closest: f32, // the cap's border at the ray's closest approach to the cornea
+    glint_term: f32,
+    on_cornea: bool,
+    in_fissure: bool,
+    lid_hit: bool,
+    cornea_hit: bool,
 };
+
+fn disc(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> f32 {
+    let oc = o - c;
+    let b = dot(oc, d);
+    return b * b - (dot(oc, oc) - r * r);
+}
 
 fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     var h: Hit;
@@ -126,9 +176,9 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     let bulge_first = on_cap && (t_lid < 0.0 || tc0 < t_lid);
     let background = !bulge_first && t_lid <= 0.0;
     let lp = select(o + d * t_lid, s, bulge_first);
-    let lid = lid_open(lp);
-    let is_lash = lid.y;
-    let is_lid = !is_lash && !lid.x;
+    let lid = lid_at(lp);
+    let is_lash = lid.lash;
+    let is_lid = !is_lash && !lid.inside;
     let is_cornea = !is_lash && !is_lid && on_cap;
     let is_sclera = !is_lash && !is_lid && !on_cap;
     // The cornea: the LEDs' glints, then the refracted ray to the iris plane.
@@ -145,8 +195,10 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     let in_pupil = crosses && rq < U.pupil.w;
     let in_iris = crosses && !in_pupil && rq < U.axis.w;
     // Radial fibres and a darker collarette.
-    let ang = atan2(dot(rel, U.iris_v.xyz), dot(rel, U.iris_u.xyz));
-    let fib = hash2(vec2<f32>(floor(ang * 40.0), U.misc.w));
+    let fibre_at = atan2(dot(rel, U.iris_v.xyz), dot(rel, U.iris_u.xyz)) * 40.0;
+    let fi = floor(fibre_at);
+    let ff = fibre_at - fi;
+    let fib = mix(hash2(vec2<f32>(fi, U.misc.w)), hash2(vec2<f32>(fi + 1.0, U.misc.w)), ff * ff * (3.0 - 2.0 * ff));
     let ring = smoothstep(U.pupil.w, U.pupil.w + 0.8, rq);
     let iris = (0.26 + 0.14 * fib) * (0.75 + 0.25 * ring);
     let cornea_k = select(select(0.55, iris, in_iris), 0.03, in_pupil);
@@ -155,9 +207,9 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     let te = ray_sphere(o, d, U.eye.xyz, U.eye.w);
     let pe = o + d * te;
     let sclera = is_sclera && te > 0.0;
-    let vein = hash2(floor(pe.yz * 3.0));
+    let vein = noise2(pe.yz * 3.0);
     // The lid's skin.
-    let tex = 0.9 + 0.2 * hash2(floor(lp.yz * 4.0));
+    let tex = 0.9 + 0.2 * noise2(lp.yz * 4.0);
     // Each surface's point lit, normal and terms of k * irradiance + c + c2.
     let p = select(select(lp, s, is_cornea), pe, sclera);
     let n = select(select(normalize(lp - U.eye.xyz), nc, is_cornea), (pe - U.eye.xyz) / U.eye.w, sclera);
@@ -173,7 +225,33 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     h.value = select(k * irradiance(p, n) + c + c2, 0.3 + ambient, background);
     h.label = select(label, SKIN, background);
     h.glint = select(0.0, 1.0, is_cornea && !background && g > 0.5);
+    h.lid_disc = disc(o, d, U.eye.xyz, U.lid.x);
+    h.cornea_disc = disc(o, d, U.cornea.xyz, U.cornea.w);
+    h.cap = dot(from_eye, from_eye) - U.eye.w * U.eye.w;
+    h.bulge = t_lid - tc0;
+    h.lid = lid;
+    h.sclera_disc = disc(o, d, U.eye.xyz, U.eye.w);
+    h.pupil_edge = rq - U.pupil.w;
+    h.iris_edge = rq - U.axis.w;
+    let closest = o - d * dot(o - U.cornea.xyz, d) - U.eye.xyz;
+    h.cornea_closest = dot(closest, closest) - U.eye.w * U.eye.w;
+    h.glint_term = select(0.0, g, is_cornea && !background);
+    h.on_cornea = is_cornea && !background;
+    h.in_fissure = lid.inside && !background;
+    h.lid_hit = t_lid > 0.0;
+    h.cornea_hit = tc0 > 0.0;
     return h;
+}
+
+// Whether an edge (where q is 0) passes within `reach` pixels of the pixel's centre,
+// from q's change between neighbouring pixels.
+fn near(q: f32, reach: f32) -> bool {
+    return abs(q) < reach * fwidthFine(q);
+}
+
+// Whether a cell border (a whole number of x) passes within `reach` pixels.
+fn near_cell(x: f32, reach: f32) -> bool {
+    return abs(x - round(x)) < reach * fwidthFine(x);
 }
 
 fn gauss(seed: vec2<f32>) -> f32 {
@@ -194,30 +272,67 @@ fn vs_full(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
 fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     U = u;
     let gid = vec2<u32>(u32(frag.x), u32(frag.y));
+    let centre = vec2<f32>(f32(gid.x), f32(gid.y));
     let n = SAMPLES;
     let spread = U.optics.w;
     let inv_f = 1.0 / U.intr.xy;
-    var sum = 0.0;
-    var pupil = 0.0;
-    var glint = 0.0;
-    var label = 0u;
-    for (var j = 0u; j < n; j++) {
-        for (var i = 0u; i < n; i++) {
-            let off = (vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5;
-            let px = vec2<f32>(f32(gid.x), f32(gid.y)) + off * spread;
-            let dc = (px - U.intr.zw) * inv_f;
-            let d = normalize(U.cam_x.xyz * dc.x + U.cam_y.xyz * dc.y + U.cam_z.xyz);
-            let hit = shade(U.cam_pos.xyz, d);
-            sum += hit.value;
-            pupil += select(0.0, 1.0, hit.label == PUPIL);
-            glint += hit.glint;
-            if (i == n / 2u && j == n / 2u) { label = hit.label; }
+    let o = U.cam_pos.xyz;
+    // The pixel's centre sample first. With its neighbours' it tells whether an edge
+    // between surfaces, lash strands or rims, or a glint, lies among the pixel's
+    // samples (up to (1/2 - 1/2n) * spread pixels off centre; the test looks half as
+    // far again): for each edge a quantity that is 0 on it, and whether the pixel is
+    // nearer its 0 than its change from pixel to pixel allows (`near`). Only such
+    // pixels, about one in twenty-five, take the n x n samples; where no edge is near,
+    // those samples would all see one surface, and their mean differs from the centre
+    // sample by the shading's curvature alone. Lavapipe skips the branch for a group
+    // of pixels that has none (about 93 % of them).
+    let dc0 = (centre - U.intr.zw) * inv_f;
+    let h = shade(o, normalize(U.cam_x.xyz * dc0.x + U.cam_y.xyz * dc0.y + U.cam_z.xyz));
+    let reach = 1.5 * (0.5 - 0.5 / f32(n)) * spread;
+    // Each test is taken where its edge can be seen: the cornea's outline and the
+    // cap's border where the cornea is in front (in the fissure, or bulging before the
+    // lids), its passing in front of the lids on the cap, the eyeball's outline in the
+    // fissure, each lid margin where the other lid leaves the fissure open, the lashes'
+    // strands and tips in the band below the upper margin, and the pupil's and iris'
+    // rims and the glints on the cornea. (The skin, sclera and iris fibre textures are
+    // value noise, with no edges.)
+    let shell = near(h.lid_disc, reach);
+    let cornea_front = h.in_fissure || (h.cornea_hit && (!h.lid_hit || h.bulge > 0.0));
+    let cornea = (near(h.cornea_disc, reach) && h.cornea_closest > -4.0) || (near(h.cap, reach) && h.cornea_hit);
+    let bulge = near(h.bulge, reach) && h.cornea_hit && h.lid_hit && h.cap > -4.0;
+    let eyeball = near(h.sclera_disc, reach) && h.in_fissure;
+    let on_shell = h.lid_hit || h.cornea_hit;
+    let upper = near(h.lid.upper, reach) && h.lid.lower > -1.0 && on_shell;
+    let lower = near(h.lid.lower, reach) && h.lid.upper < 1.0 && on_shell;
+    let lashes = near_cell(h.lid.strand_at, reach) || near(h.lid.tip, reach);
+    let lash_band = h.lid.upper < 1.0 && h.lid.upper > -3.0 && h.lid.lower > -1.0 && on_shell;
+    let rims = near(h.pupil_edge, reach) || near(h.iris_edge, reach);
+    let edge = shell || (cornea && cornea_front) || bulge || eyeball || upper || lower
+        || (lashes && lash_band) || (h.on_cornea && (rims || h.glint_term > 0.01));
+    var sum = h.value;
+    var pupil = select(0.0, 1.0, h.label == PUPIL);
+    var glint = h.glint;
+    var k = 1.0;
+    if (edge && n > 1u) {
+        sum = 0.0;
+        pupil = 0.0;
+        glint = 0.0;
+        k = f32(n * n);
+        for (var j = 0u; j < n; j++) {
+            for (var i = 0u; i < n; i++) {
+                let off = (vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5;
+                let dc = (centre + off * spread - U.intr.zw) * inv_f;
+                let d = normalize(U.cam_x.xyz * dc.x + U.cam_y.xyz * dc.y + U.cam_z.xyz);
+                let hit = shade(o, d);
+                sum += hit.value;
+                pupil += select(0.0, 1.0, hit.label == PUPIL);
+                glint += hit.glint;
+            }
         }
     }
-    let k = f32(n * n);
     var v = U.optics.y * sum / k;
     // Sensor noise: read noise plus shot noise.
-    let seed = vec2<f32>(f32(gid.x) + f32(U.dims.w % 1000u) * 0.37, f32(gid.y) + f32(U.dims.w / 1000u) * 0.61);
+    let seed = vec2<f32>(centre.x + f32(U.dims.w % 1000u) * 0.37, centre.y + f32(U.dims.w / 1000u) * 0.61);
     v += gauss(seed) * U.optics.z * (1.0 + 2.0 * sqrt(max(v, 0.0)));
-    return vec4<f32>(clamp(v, 0.0, 1.0), pupil / k, glint / k, f32(label) / 255.0);
+    return vec4<f32>(clamp(v, 0.0, 1.0), pupil / k, glint / k, f32(h.label) / 255.0);
 }

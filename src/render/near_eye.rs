@@ -10,9 +10,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NearEyeSettings {
-    /// Samples per pixel along each axis (anti-aliasing).
+    /// Samples along each axis of a pixel that an edge crosses (anti-aliasing); other
+    /// pixels take one sample at their centre.
     pub samples: u32,
-    /// Footprint of the samples in pixels (above 1 blurs like defocus).
+    /// Footprint of an edge pixel's samples in pixels (above 1 blurs edges like
+    /// defocus).
     pub blur_spread_px: f64,
     pub exposure: f64,
     /// Read-noise standard deviation (fraction of full scale).
