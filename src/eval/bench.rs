@@ -78,11 +78,11 @@ pub struct RenderBench {
     /// The render and readback alone.
     pub render_ms: f64,
     pub depth_model_ms: f64,
-    /// One 400x400 near-eye IR image (2x2 samples a pixel, noise), and at
-    /// 192x192, including readback.
+    /// One 400x400 near-eye IR image (the default settings: 2x2 samples in pixels an
+    /// edge crosses, noise), and at 192x192, including readback.
     pub near_eye_ms: f64,
     pub near_eye_192_ms: f64,
-    /// The same at one sample a pixel.
+    /// The same at one sample a pixel everywhere.
     pub near_eye_1spp_ms: f64,
 }
 
