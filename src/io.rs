@@ -1,5 +1,5 @@
 //! File output that never leaves a half-written file: write to a temporary
-//! file beside the target, then rename it into place.
+//! file beside the target, then rename it into place; and checks of what is read.
 
 use std::io::Write;
 use std::path::Path;
@@ -97,6 +97,47 @@ pub fn non_finite_in_toml(text: &str) -> Option<(String, f64)> {
     first_non_finite(&toml::Value::Table(table), String::new())
 }
 
+/// Whether JPEG `bytes` run to their end-of-image marker. A truncated JPEG decodes
+/// without error (the image crate fills the missing rows with grey), which a cut-off
+/// file or a USB camera's half-sent MJPG frame would give. The segments before the
+/// first scan are walked by their lengths, so that an EXIF thumbnail's own markers are
+/// passed over; after the scan header, the marker `FF D9` can be nothing else, since
+/// entropy-coded data escapes every `FF` byte. Bytes that are not a JPEG count as
+/// complete: their decoder judges them.
+pub fn jpeg_complete(bytes: &[u8]) -> bool {
+    if !bytes.starts_with(&[0xFF, 0xD8]) {
+        return true;
+    }
+    let mut at = 2;
+    loop {
+        // A marker, after any fill bytes.
+        while bytes.get(at) == Some(&0xFF) && bytes.get(at + 1) == Some(&0xFF) {
+            at += 1;
+        }
+        let (Some(&0xFF), Some(&marker)) = (bytes.get(at), bytes.get(at + 1)) else {
+            return false;
+        };
+        at += 2;
+        match marker {
+            0xD9 => return true,
+            0x01 | 0xD0..=0xD7 => continue,
+            _ => {}
+        }
+        let Some(len) = bytes
+            .get(at..at + 2)
+            .map(|l| u16::from_be_bytes([l[0], l[1]]))
+        else {
+            return false;
+        };
+        at += len as usize;
+        if marker == 0xDA {
+            return bytes
+                .get(at..)
+                .is_some_and(|rest| rest.windows(2).any(|w| w == [0xFF, 0xD9]));
+        }
+    }
+}
+
 fn first_non_finite(v: &toml::Value, at: String) -> Option<(String, f64)> {
     match v {
         toml::Value::Float(f) if !f.is_finite() => Some((at, *f)),
@@ -119,6 +160,38 @@ fn first_non_finite(v: &toml::Value, at: String) -> Option<(String, f64)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_jpeg_cut_short_is_told_from_a_whole_one() {
+        let img = image::GrayImage::from_fn(48, 40, |x, y| image::Luma([(x * 5 + y * 3) as u8]));
+        let mut whole = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut whole, 90)
+            .encode_image(&img)
+            .expect("encode");
+        assert!(jpeg_complete(&whole));
+        // Padding after the end (as a camera's buffer may have) is fine.
+        let mut padded = whole.clone();
+        padded.extend([0u8; 64]);
+        assert!(jpeg_complete(&padded));
+        // Cut anywhere short of its last two bytes, it is not.
+        for cut in [2, 3, 20, whole.len() / 2, whole.len() - 2, whole.len() - 1] {
+            assert!(
+                !jpeg_complete(&whole[..cut]),
+                "cut at {cut} of {}",
+                whole.len()
+            );
+        }
+        // A whole JPEG inside an APP1 segment (an EXIF thumbnail) does not make a cut
+        // main image whole.
+        let mut with_thumb = vec![0xFF, 0xD8, 0xFF, 0xE1];
+        with_thumb.extend(((whole.len() + 2) as u16).to_be_bytes());
+        with_thumb.extend(&whole);
+        with_thumb.extend(&whole[2..]);
+        assert!(jpeg_complete(&with_thumb));
+        assert!(!jpeg_complete(&with_thumb[..with_thumb.len() - 40]));
+        // Not a JPEG: left to its decoder.
+        assert!(jpeg_complete(b"\x89PNG"));
+    }
 
     #[test]
     fn atomic_write_replaces_and_leaves_no_temp_files() {

@@ -568,6 +568,17 @@ fn check_event(e: &Event, dof: usize) -> Result<(), String> {
             ))
         }
     };
+    let joints = |q: &[f64], dq: &[f64]| {
+        if q.len() != dof || dq.len() != dof {
+            return Err(format!(
+                "q has {} and dq {} values; the session's arm has {dof} degrees of freedom",
+                q.len(),
+                dq.len()
+            ));
+        }
+        finite("q", q)?;
+        finite("dq", dq)
+    };
     match e {
         Event::Rgbd { intrinsics: k, .. } => intrinsics(k),
         Event::Eyes { time_s, images } => {
@@ -590,20 +601,13 @@ fn check_event(e: &Event, dof: usize) -> Result<(), String> {
             gripper_speed_mps,
             time_s,
         } => {
-            if q.len() != dof || dq.len() != dof {
-                return Err(format!(
-                    "q has {} and dq {} values; the session's arm has {dof} degrees of freedom",
-                    q.len(),
-                    dq.len()
-                ));
-            }
-            finite("q", q)?;
-            finite("dq", dq)?;
+            joints(q, dq)?;
             finite(
                 "gripper width, speed and time",
                 &[*gripper_width_m, *gripper_speed_mps, *time_s],
             )
         }
+        Event::Joints { q, dq } => joints(q, dq),
         Event::Scene { frame: Some(f) } => {
             intrinsics(&f.intrinsics)?;
             pose("head_from_camera", &f.head_from_camera)

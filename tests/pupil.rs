@@ -127,6 +127,17 @@ fn pupil_command_reads_files_and_rejects_bad_ones() {
         err.contains("broken.png") && !err.contains("panicked"),
         "{err}"
     );
+    // A JPEG cut short decodes (grey below the cut) but is refused, naming the file.
+    let cut = d.join("cut.jpg");
+    let whole = std::fs::read(d.join("black.jpg")).expect("jpg");
+    std::fs::write(&cut, &whole[..whole.len() * 2 / 3]).expect("write");
+    let o = run(&["pupil", cut.to_str().expect("utf8")]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("cut.jpg") && err.contains("cut short"),
+        "{err}"
+    );
     let tiny = d.join("tiny.png");
     image::GrayImage::from_pixel(8, 8, image::Luma([0]))
         .save(&tiny)

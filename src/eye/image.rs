@@ -74,19 +74,27 @@ impl Gray {
             .collect()
     }
 
-    /// Reads a PNG or JPEG (grey or colour, 8 or 16 bit) as grey.
+    /// Reads a PNG or JPEG (grey or colour, 8 or 16 bit) as grey. A JPEG cut short of
+    /// its end is an error (the decoder would fill the rest with grey).
     pub fn load(path: &Path) -> Result<Self, ImageError> {
-        let img = image::open(path).map_err(|e| ImageError::Read {
+        let read_err = |message: String| ImageError::Read {
             path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+            message,
+        };
+        let bytes = std::fs::read(path).map_err(|e| read_err(e.to_string()))?;
+        if !crate::io::jpeg_complete(&bytes) {
+            return Err(read_err(
+                "a JPEG cut short: no end-of-image marker (a truncated file?)".into(),
+            ));
+        }
+        let img = image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| read_err(e.to_string()))?
+            .decode()
+            .map_err(|e| read_err(e.to_string()))?;
         let g = img.to_luma32f();
-        Self::new(g.width() as usize, g.height() as usize, g.into_raw()).map_err(|e| {
-            ImageError::Read {
-                path: path.display().to_string(),
-                message: e.to_string(),
-            }
-        })
+        Self::new(g.width() as usize, g.height() as usize, g.into_raw())
+            .map_err(|e| read_err(e.to_string()))
     }
 
     #[inline]

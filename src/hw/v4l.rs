@@ -11,7 +11,7 @@
 //! while nothing reads them (during a calibration prompt's pause, say), so where more
 //! frames wait behind the one dequeued, the read takes them all and then waits for the
 //! next, which was captured after the read began (see [`Freshness`]). Frames the driver
-//! flags as corrupt are skipped. A camera that sends nothing for [`READ_TIMEOUT`] is an
+//! flags as corrupt are skipped, and so are MJPG frames cut short of their end. A camera that sends nothing for [`READ_TIMEOUT`] is an
 //! error, not a hang.
 //!
 //! Untested here: no V4L2 device exists on the build machines (CI compiles this module and
@@ -163,14 +163,15 @@ impl Camera {
                 .stream
                 .next()
                 .map_err(|e| dev_err(&self.path, "reading a frame", e))?;
-            let corrupt = meta.flags.contains(v4l::buffer::Flags::ERROR);
+            let used = (meta.bytesused as usize).min(bytes.len());
+            let flagged = meta.flags.contains(v4l::buffer::Flags::ERROR);
+            let corrupt = corrupt(self.format.fourcc, flagged, &bytes[..used]);
             let more_waiting = handle
                 .poll(libc::POLLIN, 0)
                 .map_err(|e| dev_err(&self.path, "polling for frames", e))?
                 > 0;
             if choice.take(corrupt, more_waiting) {
                 let t = meta.timestamp.sec as f64 + meta.timestamp.usec as f64 * 1e-6;
-                let used = (meta.bytesused as usize).min(bytes.len());
                 return Ok((bytes[..used].to_vec(), t));
             }
         }
@@ -180,6 +181,13 @@ impl Camera {
             format!("{MAX_SKIPPED} frames in a row were corrupt or behind others"),
         ))
     }
+}
+
+/// Whether a frame is corrupt: flagged so by the driver, or an MJPG frame cut short of
+/// its end (a USB bandwidth hiccup), which would decode as a grey lower part without
+/// error.
+fn corrupt(fourcc: FourCC, flagged: bool, bytes: &[u8]) -> bool {
+    flagged || (fourcc == FourCC::new(b"MJPG") && !crate::io::jpeg_complete(bytes))
 }
 
 impl V4lEyes {
@@ -396,6 +404,20 @@ mod tests {
                 .to_string()
                 .contains("/dev/does-not-exist")
         );
+    }
+
+    #[test]
+    fn an_mjpg_frame_cut_short_is_corrupt() {
+        let mut jpg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new(&mut jpg)
+            .encode_image(&image::GrayImage::from_pixel(16, 16, image::Luma([90])))
+            .expect("encode");
+        let (mjpg, grey) = (FourCC::new(b"MJPG"), FourCC::new(b"GREY"));
+        assert!(!corrupt(mjpg, false, &jpg));
+        assert!(corrupt(mjpg, true, &jpg));
+        assert!(corrupt(mjpg, false, &jpg[..jpg.len() - 10]));
+        // Raw formats have no end marker to miss.
+        assert!(!corrupt(grey, false, &jpg[..jpg.len() - 10]));
     }
 
     #[test]
