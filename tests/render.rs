@@ -147,6 +147,62 @@ fn weighted_centroid(
     (sw > 0.0).then(|| [sx / sw, sy / sw])
 }
 
+/// Adaptive sampling (2x2 samples only where an edge crosses the pixel) against 2x2
+/// samples in every pixel: the pupil's and glints' coverage must be the same, and the
+/// grey levels must differ only by the shading's curvature across a pixel. An edge the
+/// test misses would show as a pixel off by a large part of the step across it.
+#[test]
+fn adaptive_sampling_matches_sampling_every_pixel() {
+    let rig = Rig::default_rig().expect("rig");
+    let mut r = renderer();
+    let mut rng = gazegrasp::rng::Rng::new(5);
+    let mut people = vec![
+        EyeParams::default(),
+        EyeParams {
+            openness: 0.5,
+            ..EyeParams::default()
+        },
+    ];
+    people.extend((0..4).map(|_| EyeParams::sample(&mut rng)));
+    let mut worst: f32 = 0.0;
+    for (p, params) in people.iter().enumerate() {
+        for target in [Point3::new(0.6, -0.15, -0.1), Point3::new(0.5, 0.2, 0.1)] {
+            for (side, centre, cams) in &rig.eyes {
+                let eye = EyeState::looking_at(params.clone(), *centre, *side, &target);
+                for (name, cam) in cams {
+                    let full = NearEyeSettings {
+                        adaptive: false,
+                        ..quiet()
+                    };
+                    let a = r.render_near_eye(cam, &eye, &quiet()).expect("render");
+                    let b = r.render_near_eye(cam, &eye, &full).expect("render");
+                    let max = |x: &[f32], y: &[f32]| {
+                        x.iter()
+                            .zip(y)
+                            .map(|(u, v)| (u - v).abs())
+                            .fold(0.0, f32::max)
+                    };
+                    let what = format!("person {p}, {name}, gaze at {target:?}");
+                    assert_eq!(
+                        max(&a.pupil_coverage, &b.pupil_coverage),
+                        0.0,
+                        "{what}: pupil"
+                    );
+                    assert_eq!(
+                        max(&a.glint_coverage, &b.glint_coverage),
+                        0.0,
+                        "{what}: glints"
+                    );
+                    let d = max(&a.intensity, &b.intensity);
+                    worst = worst.max(d);
+                }
+            }
+        }
+    }
+    // Here at most 0.027 (7 of 255 levels); a missed lash tip or limbus was 0.05-0.2.
+    assert!(worst < 0.04, "grey levels differ by up to {worst}");
+}
+
 #[test]
 fn rendered_pupil_and_glints_match_the_analytic_eye() {
     let rig = Rig::default_rig().expect("rig");

@@ -84,6 +84,8 @@ pub struct RenderBench {
     pub near_eye_192_ms: f64,
     /// The same at one sample a pixel everywhere.
     pub near_eye_1spp_ms: f64,
+    /// The same with the 2x2 samples in every pixel (not adaptive).
+    pub near_eye_full_ms: f64,
 }
 
 /// Renders the hand camera's RGB-D `frames` times (after one warm-up).
@@ -118,11 +120,12 @@ pub fn render(scene: &Scene, model: RobotModel, frames: usize) -> anyhow::Result
         *side,
         &nalgebra::Point3::new(0.6, 0.0, -0.1),
     );
-    let mut time_eye = |size: u32, samples: u32| -> anyhow::Result<f64> {
+    let mut time_eye = |size: u32, samples: u32, adaptive: bool| -> anyhow::Result<f64> {
         let mut cam = cams[0].1.clone();
         cam.intrinsics = crate::render::Intrinsics::from_hfov(size, size, 38.0);
         let s = crate::render::near_eye::NearEyeSettings {
             samples,
+            adaptive,
             ..Default::default()
         };
         r.render_near_eye(&cam, &eye, &s)?;
@@ -132,13 +135,15 @@ pub fn render(scene: &Scene, model: RobotModel, frames: usize) -> anyhow::Result
         }
         Ok(t0.elapsed().as_secs_f64() / n * 1e3)
     };
-    let near_eye_ms = time_eye(400, 2)?;
-    let near_eye_192_ms = time_eye(192, 2)?;
-    let near_eye_1spp_ms = time_eye(400, 1)?;
+    let near_eye_ms = time_eye(400, 2, true)?;
+    let near_eye_192_ms = time_eye(192, 2, true)?;
+    let near_eye_1spp_ms = time_eye(400, 1, true)?;
+    let near_eye_full_ms = time_eye(400, 2, false)?;
     Ok(RenderBench {
         near_eye_ms,
         near_eye_192_ms,
         near_eye_1spp_ms,
+        near_eye_full_ms,
         scene: scene.file.name.clone(),
         adapter: format!("{} ({})", r.adapter_name, r.backend),
         width: k.width,

@@ -41,8 +41,10 @@ struct EyeUniform {
 // selects between them: the same work, with no masked stores.)
 var<private> U: EyeUniform;
 
-// Samples along each axis of a pixel that an edge crosses (see `fs_eye`).
+// Samples along each axis of a pixel that an edge crosses (see `fs_eye`), and whether
+// only those pixels take them (false: every pixel, for a reference render).
 override SAMPLES: u32 = 2u;
+override ADAPTIVE: bool = true;
 
 const SKIN: u32 = 1u;
 const LASH: u32 = 2u;
@@ -84,9 +86,11 @@ struct Lid {
     upper: f32,
     lower: f32,
     // The lash strand's coordinate (strands change at whole numbers), and how far the
-    // point is from a strand's tip (0 there).
+    // point is from its strand's tip (0 there; it jumps from strand to strand, and
+    // changes within one as `below`, the elevation under the upper margin, does).
     strand_at: f32,
     tip: f32,
+    below: f32,
 };
 
 fn lid_at(p: vec3<f32>) -> Lid {
@@ -110,6 +114,7 @@ fn lid_at(p: vec3<f32>) -> Lid {
     l.upper = el - upper;
     l.lower = el - lower;
     l.tip = below - 2.2 * select(strand, 1.0, strand <= 0.55);
+    l.below = below;
     return l;
 }
 
@@ -148,7 +153,7 @@ struct Hit {
     sclera_disc: f32,   // the eyeball's outline
     pupil_edge: f32,    // the pupil's and the iris' rims, in the iris plane
     iris_edge: f32,
-    cornea_closest: f32, // the cap's border at the ray's closest approach to the cornea
+    fibre_at: f32,      // the iris fibres' coordinate: one fibre per unit
     glint_term: f32,
     on_cornea: bool,
     in_fissure: bool,
@@ -233,8 +238,7 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     h.sclera_disc = disc(o, d, U.eye.xyz, U.eye.w);
     h.pupil_edge = rq - U.pupil.w;
     h.iris_edge = rq - U.axis.w;
-    let closest = o - d * dot(o - U.cornea.xyz, d) - U.eye.xyz;
-    h.cornea_closest = dot(closest, closest) - U.eye.w * U.eye.w;
+    h.fibre_at = fibre_at;
     h.glint_term = select(0.0, g, is_cornea && !background);
     h.on_cornea = is_cornea && !background;
     h.in_fissure = lid.inside && !background;
@@ -244,9 +248,14 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
 }
 
 // Whether an edge (where q is 0) passes within `reach` pixels of the pixel's centre,
-// from q's change between neighbouring pixels.
+// from q's change between neighbouring pixels. Where q jumps between them, a jump
+// could hide its slope: such a q gives its slope from a smooth quantity instead.
 fn near(q: f32, reach: f32) -> bool {
     return abs(q) < reach * fwidthFine(q);
+}
+
+fn near_sloped(q: f32, like: f32, reach: f32) -> bool {
+    return abs(q) < reach * fwidthFine(like);
 }
 
 // Whether a cell border (a whole number of x) passes within `reach` pixels.
@@ -282,38 +291,41 @@ fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     // samples (up to (1/2 - 1/2n) * spread pixels off centre; the test looks half as
     // far again): for each edge a quantity that is 0 on it, and whether the pixel is
     // nearer its 0 than its change from pixel to pixel allows (`near`). Only such
-    // pixels, about one in twenty-five, take the n x n samples; where no edge is near,
-    // those samples would all see one surface, and their mean differs from the centre
-    // sample by the shading's curvature alone. Lavapipe skips the branch for a group
-    // of pixels that has none (about 93 % of them).
+    // pixels, about one in ten, take the n x n samples; where no edge is near, those
+    // samples would all see one surface, and their mean differs from the centre
+    // sample by the shading's curvature alone (tests/render.rs compares the two).
+    // Lavapipe skips the branch for a group of pixels that has none (85-90 % of them).
     let dc0 = (centre - U.intr.zw) * inv_f;
     let h = shade(o, normalize(U.cam_x.xyz * dc0.x + U.cam_y.xyz * dc0.y + U.cam_z.xyz));
     let reach = 1.5 * (0.5 - 0.5 / f32(n)) * spread;
     // Each test is taken where its edge can be seen: the cornea's outline and the
-    // cap's border where the cornea is in front (in the fissure, or bulging before the
-    // lids), its passing in front of the lids on the cap, the eyeball's outline in the
+    // cap's border where nothing hides the cornea (in the fissure, off the lid shell,
+    // or bulging before the lids), its passing in front of the lids on the cap, the eyeball's outline in the
     // fissure, each lid margin where the other lid leaves the fissure open, the lashes'
     // strands and tips in the band below the upper margin, and the pupil's and iris'
     // rims and the glints on the cornea. (The skin, sclera and iris fibre textures are
-    // value noise, with no edges.)
+    // value noise, with no edges; the fibres are sampled where they are fine.)
     let shell = near(h.lid_disc, reach);
-    let cornea_front = h.in_fissure || (h.cornea_hit && (!h.lid_hit || h.bulge > 0.0));
-    let cornea = (near(h.cornea_disc, reach) && h.cornea_closest > -4.0) || (near(h.cap, reach) && h.cornea_hit);
+    let cornea_front = h.in_fissure || !h.lid_hit || h.bulge > 0.0;
+    let cornea = near(h.cornea_disc, reach) || (near(h.cap, reach) && h.cornea_hit);
     let bulge = near(h.bulge, reach) && h.cornea_hit && h.lid_hit && h.cap > -4.0;
     let eyeball = near(h.sclera_disc, reach) && h.in_fissure;
     let on_shell = h.lid_hit || h.cornea_hit;
     let upper = near(h.lid.upper, reach) && h.lid.lower > -1.0 && on_shell;
     let lower = near(h.lid.lower, reach) && h.lid.upper < 1.0 && on_shell;
-    let lashes = near_cell(h.lid.strand_at, reach) || near(h.lid.tip, reach);
+    let lashes = near_cell(h.lid.strand_at, reach) || near_sloped(h.lid.tip, h.lid.below, reach);
     let lash_band = h.lid.upper < 1.0 && h.lid.upper > -3.0 && h.lid.lower > -1.0 && on_shell;
     let rims = near(h.pupil_edge, reach) || near(h.iris_edge, reach);
+    // The fibres are smooth, but where four or more pass through a pixel's width the
+    // centre sample no longer stands for the pixel.
+    let fibres = fwidthFine(h.fibre_at) > 0.25 && h.label == IRIS;
     let edge = shell || (cornea && cornea_front) || bulge || eyeball || upper || lower
-        || (lashes && lash_band) || (h.on_cornea && (rims || h.glint_term > 0.01));
+        || (lashes && lash_band) || (h.on_cornea && (rims || fibres || h.glint_term > 0.01));
     var sum = h.value;
     var pupil = select(0.0, 1.0, h.label == PUPIL);
     var glint = h.glint;
     var k = 1.0;
-    if (edge && n > 1u) {
+    if ((edge || !ADAPTIVE) && n > 1u) {
         sum = 0.0;
         pupil = 0.0;
         glint = 0.0;

@@ -13,6 +13,9 @@ pub struct NearEyeSettings {
     /// Samples along each axis of a pixel that an edge crosses (anti-aliasing); other
     /// pixels take one sample at their centre.
     pub samples: u32,
+    /// Whether only pixels an edge crosses take the samples (see `eye.wgsl`); false
+    /// samples every pixel, for a reference render.
+    pub adaptive: bool,
     /// Footprint of an edge pixel's samples in pixels (above 1 blurs edges like
     /// defocus).
     pub blur_spread_px: f64,
@@ -29,6 +32,7 @@ impl Default for NearEyeSettings {
     fn default() -> Self {
         NearEyeSettings {
             samples: 2,
+            adaptive: true,
             blur_spread_px: 1.5,
             exposure: 1.6,
             noise_sigma: 0.01,
@@ -87,9 +91,9 @@ struct EyeUniform {
 pub(super) struct EyePipeline {
     module: wgpu::ShaderModule,
     layout: wgpu::PipelineLayout,
-    /// One pipeline per number of samples per axis: it is a loop bound, fixed when
-    /// the pipeline is made (see `eye.wgsl`).
-    pipelines: Vec<(u32, wgpu::RenderPipeline)>,
+    /// One pipeline per number of samples per axis and sampling (adaptive or not):
+    /// a loop bound and a branch, fixed when the pipeline is made (see `eye.wgsl`).
+    pipelines: Vec<((u32, bool), wgpu::RenderPipeline)>,
     uniform: wgpu::Buffer,
     /// The uniform's bind group, made once.
     bind: wgpu::BindGroup,
@@ -142,13 +146,16 @@ impl EyePipeline {
         }
     }
 
-    /// The pipeline for `samples` per axis, made on first use.
+    /// The pipeline for `samples` per axis, sampling adaptively or not, made on first
+    /// use.
     fn pipeline(
         &mut self,
         device: &wgpu::Device,
         samples: u32,
+        adaptive: bool,
     ) -> Result<wgpu::RenderPipeline, RenderError> {
-        if let Some((_, p)) = self.pipelines.iter().find(|(k, _)| *k == samples) {
+        let key = (samples, adaptive);
+        if let Some((_, p)) = self.pipelines.iter().find(|(k, _)| *k == key) {
             return Ok(p.clone());
         }
         // A full-screen fragment pass (on lavapipe as fast as the same code
@@ -170,7 +177,10 @@ impl EyePipeline {
                 module: &self.module,
                 entry_point: Some("fs_eye"),
                 compilation_options: wgpu::PipelineCompilationOptions {
-                    constants: &[("SAMPLES", samples as f64)],
+                    constants: &[
+                        ("SAMPLES", samples as f64),
+                        ("ADAPTIVE", if adaptive { 1.0 } else { 0.0 }),
+                    ],
                     ..Default::default()
                 },
                 targets: &[Some(EYE_FORMAT.into())],
@@ -181,7 +191,7 @@ impl EyePipeline {
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(RenderError::Device(e.to_string()));
         }
-        self.pipelines.push((samples, p.clone()));
+        self.pipelines.push((key, p.clone()));
         Ok(p)
     }
 }
@@ -227,7 +237,7 @@ impl Renderer {
         }
         let pipe = self.eye_pipeline.as_mut().expect("made");
         let samples = s.samples.clamp(1, 8);
-        let pipeline = pipe.pipeline(&device, samples)?;
+        let pipeline = pipe.pipeline(&device, samples, s.adaptive)?;
         let r = cam.head_from_camera.rotation.to_rotation_matrix();
         let m = r.matrix();
         let p = &eye.params;
