@@ -298,29 +298,38 @@ fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     let dc0 = (centre - U.intr.zw) * inv_f;
     let h = shade(o, normalize(U.cam_x.xyz * dc0.x + U.cam_y.xyz * dc0.y + U.cam_z.xyz));
     let reach = 1.5 * (0.5 - 0.5 / f32(n)) * spread;
-    // Each test is taken where its edge can be seen: the cornea's outline and the
-    // cap's border where nothing hides the cornea (in the fissure, off the lid shell,
-    // or bulging before the lids), its passing in front of the lids on the cap, the eyeball's outline in the
-    // fissure, each lid margin where the other lid leaves the fissure open, the lashes'
-    // strands and tips in the band below the upper margin, and the pupil's and iris'
-    // rims and the glints on the cornea. (The skin, sclera and iris fibre textures are
-    // value noise, with no edges; the fibres are sampled where they are fine.)
-    let shell = near(h.lid_disc, reach);
-    let cornea_front = h.in_fissure || !h.lid_hit || h.bulge > 0.0;
-    let cornea = near(h.cornea_disc, reach) || (near(h.cap, reach) && h.cornea_hit);
-    let bulge = near(h.bulge, reach) && h.cornea_hit && h.lid_hit && h.cap > -4.0;
-    let eyeball = near(h.sclera_disc, reach) && h.in_fissure;
-    let on_shell = h.lid_hit || h.cornea_hit;
-    let upper = near(h.lid.upper, reach) && h.lid.lower > -1.0 && on_shell;
-    let lower = near(h.lid.lower, reach) && h.lid.upper < 1.0 && on_shell;
-    let lashes = near_cell(h.lid.strand_at, reach) || near_sloped(h.lid.tip, h.lid.below, reach);
-    let lash_band = h.lid.upper < 1.0 && h.lid.upper > -3.0 && h.lid.lower > -1.0 && on_shell;
-    let rims = near(h.pupil_edge, reach) || near(h.iris_edge, reach);
+    // Derivatives must be taken where every pixel of a quad takes them: all first.
+    let n_shell = near(h.lid_disc, reach);
+    let n_cornea = near(h.cornea_disc, reach);
+    let n_cap = near(h.cap, reach);
+    let n_bulge = near(h.bulge, reach);
+    let n_eyeball = near(h.sclera_disc, reach);
+    let n_upper = near(h.lid.upper, reach);
+    let n_lower = near(h.lid.lower, reach);
+    let n_strand = near_cell(h.lid.strand_at, reach);
+    let n_tip = near_sloped(h.lid.tip, h.lid.below, reach);
+    let n_pupil = near(h.pupil_edge, reach);
+    let n_iris = near(h.iris_edge, reach);
     // The fibres are smooth, but where four or more pass through a pixel's width the
     // centre sample no longer stands for the pixel.
-    let fibres = fwidthFine(h.fibre_at) > 0.25 && h.label == IRIS;
-    let edge = shell || (cornea && cornea_front) || bulge || eyeball || upper || lower
-        || (lashes && lash_band) || (h.on_cornea && (rims || fibres || h.glint_term > 0.01));
+    let fine_fibres = fwidthFine(h.fibre_at) > 0.25;
+    // Each test counts where its edge can be seen: the cornea's outline and the cap's
+    // border where nothing hides the cornea (in the fissure, off the lid shell, or
+    // bulging before the lids); its passing in front of the lids on the cap; the
+    // eyeball's outline in the fissure; each lid margin where the other lid leaves the
+    // fissure open; the lashes' strands and tips in the band below the upper margin;
+    // and the pupil's and iris' rims, fine fibres and the glints on the cornea. (The
+    // skin, sclera and iris fibre textures are value noise, with no edges.)
+    let cornea_front = h.in_fissure || !h.lid_hit || h.bulge > 0.0;
+    let cornea = cornea_front && (n_cornea || (n_cap && h.cornea_hit));
+    let bulge = n_bulge && h.cornea_hit && h.lid_hit && h.cap > -4.0;
+    let eyeball = n_eyeball && h.in_fissure;
+    let on_shell = h.lid_hit || h.cornea_hit;
+    let margins = on_shell && ((n_upper && h.lid.lower > -1.0) || (n_lower && h.lid.upper < 1.0));
+    let lash_band = h.lid.upper < 1.0 && h.lid.upper > -3.0 && h.lid.lower > -1.0 && on_shell;
+    let lashes = lash_band && (n_strand || n_tip);
+    let iris = n_pupil || n_iris || (fine_fibres && h.label == IRIS) || h.glint_term > 0.01;
+    let edge = n_shell || cornea || bulge || eyeball || margins || lashes || (h.on_cornea && iris);
     var sum = h.value;
     var pupil = select(0.0, 1.0, h.label == PUPIL);
     var glint = h.glint;
