@@ -372,7 +372,6 @@ fn default_threads() -> usize {
         .min(4)
 }
 
-/// Parses flags and runs; errors are printed by `main` with their causes.
 /// `record` never writes over a session: a finished one (with its `pick.json`) or the
 /// partial one a failed recording leaves behind, kept for a look.
 fn refuse_recorded(out: &Path) -> Result<()> {
@@ -422,6 +421,7 @@ pub fn error_text(e: &anyhow::Error) -> String {
     text
 }
 
+/// Parses flags and runs; errors are printed by `main` with their causes.
 pub fn run<I: IntoIterator<Item = OsString>>(args: I) -> Result<ExitCode> {
     let cli = match Cli::try_parse_from(args) {
         Ok(c) => c,

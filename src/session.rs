@@ -1054,6 +1054,13 @@ mod tests {
                 "9 degrees of freedom",
             ),
             (
+                Event::Joints {
+                    q: vec![0.0; 8],
+                    dq: vec![0.0; 9],
+                },
+                "q has 8 and dq 9 values",
+            ),
+            (
                 Event::Rgbd {
                     rgb: "a.png".into(),
                     depth: "a.f32".into(),

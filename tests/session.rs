@@ -213,15 +213,6 @@ fn a_replayed_recording_gives_the_live_gaze_point_and_grasp() {
         &["replay", rec.to_str().unwrap()],
         &["events.jsonl", "`eyes` event: 3 images"],
     );
-    // So is a joint command for another arm.
-    let edited = edit_first(&events, "joints", |v| {
-        v["q"].as_array_mut().unwrap().pop();
-    });
-    std::fs::write(rec.join("events.jsonl"), edited).unwrap();
-    fails_with(
-        &["replay", rec.to_str().unwrap()],
-        &["events.jsonl", "`joints` event: q has"],
-    );
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -71,10 +71,17 @@ fn noise2(p: vec2<f32>) -> f32 {
 
 // Distance along the unit ray to the sphere's near side, -1 where the ray misses it.
 fn ray_sphere(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> f32 {
+    let b = dot(o - c, d);
+    let dd = disc(o, d, c, r);
+    return select(-b - sqrt(max(dd, 0.0)), -1.0, dd < 0.0);
+}
+
+// The unit ray's discriminant against the sphere: negative where it misses, 0 on the
+// sphere's outline.
+fn disc(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> f32 {
     let oc = o - c;
     let b = dot(oc, d);
-    let disc = b * b - (dot(oc, oc) - r * r);
-    return select(-b - sqrt(max(disc, 0.0)), -1.0, disc < 0.0);
+    return b * b - (dot(oc, oc) - r * r);
 }
 
 // Where a point of the lid shell lies against the lids' margins and the lashes.
@@ -160,12 +167,6 @@ struct Hit {
     lid_hit: bool,
     cornea_hit: bool,
 };
-
-fn disc(o: vec3<f32>, d: vec3<f32>, c: vec3<f32>, r: f32) -> f32 {
-    let oc = o - c;
-    let b = dot(oc, d);
-    return b * b - (dot(oc, oc) - r * r);
-}
 
 fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     var h: Hit;
