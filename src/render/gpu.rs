@@ -96,6 +96,7 @@ pub struct Renderer {
     queue: wgpu::Queue,
     pipeline: wgpu::RenderPipeline,
     shadow_pipeline: wgpu::RenderPipeline,
+    prepass_pipeline: wgpu::RenderPipeline,
     bind_layout: wgpu::BindGroupLayout,
     shadow_layout: wgpu::BindGroupLayout,
     uniform: wgpu::Buffer,
@@ -227,15 +228,50 @@ impl Renderer {
             cull_mode: None,
             ..Default::default()
         };
-        let depth = |bias: wgpu::DepthBiasState| {
+        let depth = |bias: wgpu::DepthBiasState, compare: wgpu::CompareFunction| {
             Some(wgpu::DepthStencilState {
                 format: ZBUF_FORMAT,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
+                depth_write_enabled: Some(compare == wgpu::CompareFunction::Less),
+                depth_compare: Some(compare),
                 stencil: wgpu::StencilState::default(),
                 bias,
             })
         };
+        // Passes that write depth alone: the light's shadow map, and the camera's
+        // depth pre-pass, after which the shaded pass runs its fragment shader only on
+        // the fragment each pixel shows (compare Equal). Without it every triangle
+        // drawn before a nearer one over the same pixel was shaded too: the shaded
+        // pass took about 1.5 times as long on lavapipe.
+        let depth_only = |label, entry_point, bias| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(label),
+                layout: Some(&shadow_only_layout),
+                vertex: wgpu::VertexState {
+                    module: &module,
+                    entry_point: Some(entry_point),
+                    compilation_options: Default::default(),
+                    buffers: &[Some(vertex_layout.clone())],
+                },
+                primitive,
+                depth_stencil: depth(bias, wgpu::CompareFunction::Less),
+                multisample: wgpu::MultisampleState::default(),
+                fragment: None,
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let shadow_pipeline = depth_only(
+            "shadow",
+            "vs_shadow",
+            wgpu::DepthBiasState {
+                constant: 2,
+                slope_scale: 2.0,
+                clamp: 0.0,
+            },
+        );
+        // The same vertex shader as the shaded pass, whose position is @invariant, so
+        // that the two passes' depths are equal.
+        let prepass_pipeline = depth_only("depth-prepass", "vs_main", Default::default());
         let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("scene"),
             layout: Some(&layout),
@@ -246,7 +282,7 @@ impl Renderer {
                 buffers: &[Some(vertex_layout.clone())],
             },
             primitive,
-            depth_stencil: depth(wgpu::DepthBiasState::default()),
+            depth_stencil: depth(Default::default(), wgpu::CompareFunction::Equal),
             multisample: wgpu::MultisampleState::default(),
             fragment: Some(wgpu::FragmentState {
                 module: &module,
@@ -258,26 +294,6 @@ impl Renderer {
                     Some(ID_FORMAT.into()),
                 ],
             }),
-            multiview_mask: None,
-            cache: None,
-        });
-        let shadow_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("shadow"),
-            layout: Some(&shadow_only_layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_shadow"),
-                compilation_options: Default::default(),
-                buffers: &[Some(vertex_layout)],
-            },
-            primitive,
-            depth_stencil: depth(wgpu::DepthBiasState {
-                constant: 2,
-                slope_scale: 2.0,
-                clamp: 0.0,
-            }),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: None,
             multiview_mask: None,
             cache: None,
         });
@@ -315,6 +331,7 @@ impl Renderer {
             queue,
             pipeline,
             shadow_pipeline,
+            prepass_pipeline,
             bind_layout,
             shadow_layout,
             uniform,
@@ -538,12 +555,16 @@ impl Renderer {
         let count = verts.len() as u32;
         let t = self.targets.as_ref().expect("made");
         let mut enc = self.device.create_command_encoder(&Default::default());
-        {
+        let zview = t.zbuf.create_view(&Default::default());
+        for (view, pipeline) in [
+            (&shadow_view, &self.shadow_pipeline),
+            (&zview, &self.prepass_pipeline),
+        ] {
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("shadow"),
+                label: Some("depth-only"),
                 color_attachments: &[],
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &shadow_view,
+                    view,
                     depth_ops: Some(wgpu::Operations {
                         load: wgpu::LoadOp::Clear(1.0),
                         store: wgpu::StoreOp::Store,
@@ -554,7 +575,7 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&self.shadow_pipeline);
+            pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &bind, &[]);
             pass.set_vertex_buffer(0, vbuf.slice(..));
             pass.draw(0..count, 0..1);
@@ -565,7 +586,6 @@ impl Renderer {
                 t.depth_m.create_view(&Default::default()),
                 t.ids.create_view(&Default::default()),
             ];
-            let zview = t.zbuf.create_view(&Default::default());
             let clear = |c: wgpu::Color| wgpu::Operations {
                 load: wgpu::LoadOp::Clear(c),
                 store: wgpu::StoreOp::Store,
@@ -597,7 +617,7 @@ impl Renderer {
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &zview,
                     depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(1.0),
+                        load: wgpu::LoadOp::Load,
                         store: wgpu::StoreOp::Discard,
                     }),
                     stencil_ops: None,
