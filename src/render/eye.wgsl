@@ -34,12 +34,41 @@ struct EyeUniform {
 // alone: the sample loops' count is the pipeline constant below, fixed per pipeline.
 @group(0) @binding(0) var<uniform> u: EyeUniform;
 
-// Lavapipe reads every uniform at every use as eight loads, one per lane, checked
-// against the buffer's size. The fragment shader copies the uniform here once; the
-// samples read the copy. (Lavapipe runs a branch for a group of eight pixels when any
-// of them takes it, under lane masks, so `shade` computes each surface's terms and
-// selects between them: the same work, with no masked stores.)
-var<private> U: EyeUniform;
+// Lavapipe reads a uniform at every use as eight loads, one a lane, each checked
+// against the buffer's size: about a quarter of this pass, even with the uniform
+// copied to a private variable first (the compiler forwards the copy's reads to the
+// uniform). So the vertex shader reads it, for the three vertices of the pass, and
+// hands it to the fragment shader as flat inputs, which lavapipe reads once a triangle.
+// Nineteen of them: `Renderer::new` asks the device for as many (lavapipe, Vulkan,
+// Metal and DX12 adapters have 28 or more). The uniform's fields less `dims`, whose
+// noise seed comes as the two offsets the noise needs.
+struct Params {
+    @builtin(position) frag: vec4<f32>,
+    @location(0) @interpolate(flat) cam_x: vec4<f32>,   // w: the noise seed's x offset
+    @location(1) @interpolate(flat) cam_y: vec4<f32>,   // w: its y offset
+    @location(2) @interpolate(flat) cam_z: vec4<f32>,
+    @location(3) @interpolate(flat) cam_pos: vec4<f32>,
+    @location(4) @interpolate(flat) intr: vec4<f32>,
+    @location(5) @interpolate(flat) eye: vec4<f32>,
+    @location(6) @interpolate(flat) cornea: vec4<f32>,
+    @location(7) @interpolate(flat) pupil: vec4<f32>,
+    @location(8) @interpolate(flat) axis: vec4<f32>,
+    @location(9) @interpolate(flat) lid: vec4<f32>,
+    @location(10) @interpolate(flat) optics: vec4<f32>,
+    @location(11) @interpolate(flat) misc: vec4<f32>,
+    @location(12) @interpolate(flat) lidf: vec4<f32>,
+    @location(13) @interpolate(flat) iris_u: vec4<f32>,
+    @location(14) @interpolate(flat) iris_v: vec4<f32>,
+    @location(15) @interpolate(flat) led0: vec4<f32>,
+    @location(16) @interpolate(flat) led1: vec4<f32>,
+    @location(17) @interpolate(flat) led2: vec4<f32>,
+    @location(18) @interpolate(flat) led3: vec4<f32>,
+};
+
+// The fragment's inputs, for the functions below. (Lavapipe runs a branch for a group
+// of eight pixels when any of them takes it, under lane masks, so `shade` computes each
+// surface's terms and selects between them: the same work, with no masked stores.)
+var<private> U: Params;
 
 // Samples along each axis of a pixel that an edge crosses (see `fs_eye`), and whether
 // only those pixels take them (false: every pixel, for a reference render).
@@ -271,17 +300,38 @@ fn gauss(seed: vec2<f32>) -> f32 {
 }
 
 @vertex
-fn vs_full(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
+fn vs_full(@builtin(vertex_index) i: u32) -> Params {
     // One triangle covering the whole target.
     let x = f32((i << 1u) & 2u) * 2.0 - 1.0;
     let y = f32(i & 2u) * 2.0 - 1.0;
-    return vec4<f32>(x, y, 0.0, 1.0);
+    var o: Params;
+    o.frag = vec4<f32>(x, y, 0.0, 1.0);
+    o.cam_x = vec4<f32>(u.cam_x.xyz, f32(u.dims.w % 1000u) * 0.37);
+    o.cam_y = vec4<f32>(u.cam_y.xyz, f32(u.dims.w / 1000u) * 0.61);
+    o.cam_z = u.cam_z;
+    o.cam_pos = u.cam_pos;
+    o.intr = u.intr;
+    o.eye = u.eye;
+    o.cornea = u.cornea;
+    o.pupil = u.pupil;
+    o.axis = u.axis;
+    o.lid = u.lid;
+    o.optics = u.optics;
+    o.misc = u.misc;
+    o.lidf = u.lidf;
+    o.iris_u = u.iris_u;
+    o.iris_v = u.iris_v;
+    o.led0 = u.led0;
+    o.led1 = u.led1;
+    o.led2 = u.led2;
+    o.led3 = u.led3;
+    return o;
 }
 
 @fragment
-fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
-    U = u;
-    let gid = vec2<u32>(u32(frag.x), u32(frag.y));
+fn fs_eye(params: Params) -> @location(0) vec4<f32> {
+    U = params;
+    let gid = vec2<u32>(u32(U.frag.x), u32(U.frag.y));
     let centre = vec2<f32>(f32(gid.x), f32(gid.y));
     let n = SAMPLES;
     let spread = U.optics.w;
@@ -354,7 +404,7 @@ fn fs_eye(@builtin(position) frag: vec4<f32>) -> @location(0) vec4<f32> {
     }
     var v = U.optics.y * sum / k;
     // Sensor noise: read noise plus shot noise.
-    let seed = vec2<f32>(centre.x + f32(U.dims.w % 1000u) * 0.37, centre.y + f32(U.dims.w / 1000u) * 0.61);
+    let seed = vec2<f32>(centre.x + U.cam_x.w, centre.y + U.cam_y.w);
     v += gauss(seed) * U.optics.z * (1.0 + 2.0 * sqrt(max(v, 0.0)));
     return vec4<f32>(clamp(v, 0.0, 1.0), pupil / k, glint / k, f32(h.label) / 255.0);
 }

@@ -144,10 +144,24 @@ impl Renderer {
                 )));
             }
         }
+        let downlevel = wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits());
+        let stages = super::near_eye::EYE_INTER_STAGE_VARIABLES;
+        let have = adapter.limits().max_inter_stage_shader_variables;
+        if have < stages {
+            return Err(RenderError::NoAdapter(format!(
+                "the adapter found, {} on {:?}, passes {have} variables between shader \
+                 stages, and the near-eye shader needs {stages}",
+                info.name, info.backend
+            )));
+        }
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("gazegrasp"),
             required_features: wgpu::Features::empty(),
-            required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),
+            required_limits: wgpu::Limits {
+                max_inter_stage_shader_variables:
+                    stages.max(downlevel.max_inter_stage_shader_variables),
+                ..downlevel
+            },
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,

@@ -103,6 +103,10 @@ pub(super) struct EyePipeline {
 
 const EYE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 
+/// The values the near-eye shader's vertex stage hands its fragment stage (`Params`
+/// in `eye.wgsl`): the device must allow as many inter-stage variables.
+pub(super) const EYE_INTER_STAGE_VARIABLES: u32 = 19;
+
 impl EyePipeline {
     pub(super) fn new(device: &wgpu::Device) -> Self {
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -113,7 +117,8 @@ impl EyePipeline {
             label: Some("eye"),
             entries: &[wgpu::BindGroupLayoutEntry {
                 binding: 0,
-                visibility: wgpu::ShaderStages::FRAGMENT,
+                // Read by the vertex shader, which hands it on as flat inputs.
+                visibility: wgpu::ShaderStages::VERTEX,
                 ty: wgpu::BindingType::Buffer {
                     ty: wgpu::BufferBindingType::Uniform,
                     has_dynamic_offset: false,
