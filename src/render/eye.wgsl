@@ -246,8 +246,13 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     // The lid's skin.
     let tex = 0.9 + 0.2 * noise2(lp.yz * 4.0);
     // Each surface's point lit, normal and terms of k * irradiance + c + c2.
-    let p = select(select(lp, s, is_cornea), pe, sclera);
-    let n = select(select(normalize(lp - U.eye.xyz), nc, is_cornea), (pe - U.eye.xyz) / U.eye.w, sclera);
+    // The iris and the pupil are lit where the refracted ray meets their plane, facing
+    // out along the optical axis (not at the cornea above them, whose normal turns away
+    // from the LEDs towards the cornea's rim and left the iris there almost as dark as
+    // the pupil).
+    let iris_plane = is_cornea && (in_iris || in_pupil);
+    let p = select(select(select(lp, s, is_cornea), rel + U.pupil.xyz, iris_plane), pe, sclera);
+    let n = select(select(select(normalize(lp - U.eye.xyz), nc, is_cornea), axis, iris_plane), (pe - U.eye.xyz) / U.eye.w, sclera);
     var k = select(0.0, 0.05, is_lash);
     k = select(k, 0.35 * tex, is_lid);
     k = select(k, cornea_k, is_cornea);
