@@ -39,9 +39,9 @@ struct EyeUniform {
 // copied to a private variable first (the compiler forwards the copy's reads to the
 // uniform). So the vertex shader reads it, for the three vertices of the pass, and
 // hands it to the fragment shader as flat inputs, which lavapipe reads once a triangle.
-// Nineteen of them: `Renderer::new` asks the device for as many (lavapipe allows 31,
-// as do desktop GPUs' drivers; WebGPU's default is 16). The uniform's fields less
-// `dims`, whose noise seed comes as the two offsets the noise needs.
+// Nineteen of them: `Renderer::new` asks the device for as many (lavapipe allows 31;
+// WebGPU's default is 16). The uniform's fields less `dims`, whose noise seed comes as
+// the two offsets the noise needs.
 struct Params {
     @builtin(position) frag: vec4<f32>,
     @location(0) @interpolate(flat) cam_x: vec4<f32>,   // w: the noise seed's x offset

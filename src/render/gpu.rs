@@ -254,8 +254,8 @@ impl Renderer {
         // Passes that write depth alone: the light's shadow map, and the camera's
         // depth pre-pass, after which the shaded pass runs its fragment shader only on
         // the fragment each pixel shows (compare Equal). Without it every triangle
-        // drawn before a nearer one over the same pixel was shaded too: the shaded
-        // pass took about 1.5 times as long on lavapipe.
+        // drawn before a nearer one over the same pixel was shaded too: an RGB-D frame
+        // took about 1.5 times as long to render on lavapipe.
         let depth_only = |label, entry_point, bias| {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
