@@ -144,24 +144,12 @@ impl Renderer {
                 )));
             }
         }
-        let downlevel = wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits());
-        let stages = super::near_eye::EYE_INTER_STAGE_VARIABLES;
-        let have = adapter.limits().max_inter_stage_shader_variables;
-        if have < stages {
-            return Err(RenderError::NoAdapter(format!(
-                "the adapter found, {} on {:?}, passes {have} variables between shader \
-                 stages, and the near-eye shader needs {stages}",
-                info.name, info.backend
-            )));
-        }
+        let what = format!("{} on {:?}", info.name, info.backend);
+        let limits = required_limits(&adapter.limits(), &what)?;
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("gazegrasp"),
             required_features: wgpu::Features::empty(),
-            required_limits: wgpu::Limits {
-                max_inter_stage_shader_variables:
-                    stages.max(downlevel.max_inter_stage_shader_variables),
-                ..downlevel
-            },
+            required_limits: limits,
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
@@ -242,6 +230,8 @@ impl Renderer {
             cull_mode: None,
             ..Default::default()
         };
+        // Passes that test Less write depth; the shaded pass tests Equal against the
+        // pre-pass's depth and leaves it as it is.
         let depth = |bias: wgpu::DepthBiasState, compare: wgpu::CompareFunction| {
             Some(wgpu::DepthStencilState {
                 format: ZBUF_FORMAT,
@@ -657,6 +647,26 @@ impl Renderer {
     }
 }
 
+/// What the renderer asks of an adapter whose limits are `adapter` (`what` names it):
+/// wgpu's downlevel defaults at the adapter's texture sizes, with as many inter-stage
+/// variables as the near-eye shader hands on; an error naming the limit where the adapter
+/// allows fewer.
+fn required_limits(adapter: &wgpu::Limits, what: &str) -> Result<wgpu::Limits, RenderError> {
+    let downlevel = wgpu::Limits::downlevel_defaults().using_resolution(adapter.clone());
+    let needs = super::near_eye::EYE_INTER_STAGE_VARIABLES;
+    let has = adapter.max_inter_stage_shader_variables;
+    if has < needs {
+        return Err(RenderError::NoAdapter(format!(
+            "the adapter found, {what}, passes {has} variables between shader stages, and \
+             the near-eye shader needs {needs}"
+        )));
+    }
+    Ok(wgpu::Limits {
+        max_inter_stage_shader_variables: needs.max(downlevel.max_inter_stage_shader_variables),
+        ..downlevel
+    })
+}
+
 /// A 2D texture of `width` x `height`.
 pub(super) fn texture(
     device: &wgpu::Device,
@@ -795,4 +805,35 @@ fn read_back(device: &wgpu::Device, t: &Targets) -> Result<Frame, RenderError> {
     };
     t.readback.unmap();
     Ok(frame)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_adapter_with_too_few_inter_stage_variables_is_a_clear_error() {
+        let few = wgpu::Limits {
+            max_inter_stage_shader_variables: 15,
+            ..wgpu::Limits::downlevel_defaults()
+        };
+        let e = required_limits(&few, "gl-ish on Gl")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("gl-ish on Gl") && e.contains("passes 15 variables"),
+            "{e}"
+        );
+        assert!(e.contains("needs 19"), "{e}");
+        let many = wgpu::Limits {
+            max_inter_stage_shader_variables: 31,
+            ..wgpu::Limits::default()
+        };
+        let asked = required_limits(&many, "lavapipe").expect("enough");
+        assert_eq!(asked.max_inter_stage_shader_variables, 19);
+        assert_eq!(
+            asked.max_texture_dimension_2d,
+            many.max_texture_dimension_2d
+        );
+    }
 }
