@@ -105,6 +105,9 @@ pub struct Renderer {
     vertices: Option<(wgpu::Buffer, u64)>,
     targets: Option<Targets>,
     pub(super) eye_pipeline: Option<super::near_eye::EyePipeline>,
+    /// Whether the light's depth pass draws only the shadow map's texels that the
+    /// camera's pixels can look up (false: all of them, for tests to compare).
+    pub(crate) crop_shadows: bool,
     pub adapter_name: String,
     pub backend: String,
 }
@@ -344,6 +347,7 @@ impl Renderer {
             vertices: None,
             targets: None,
             eye_pipeline: None,
+            crop_shadows: true,
             adapter_name: info.name,
             backend: format!("{:?}", info.backend),
         })
@@ -515,11 +519,25 @@ impl Renderer {
             0.0,
             1.0,
         );
+        let light_clip_from_world = ortho * light_view;
+        // The shadow map's texels that the camera's pixels can look up: where the
+        // camera's frustum, within the geometry's bounds, falls in the light's view,
+        // widened by the lookup's reach (its four taps span four texels around the
+        // point, moved along the normal by 2 mm first).
+        let texel = 2.0 * radius / SHADOW_SIZE as f64;
+        let reach = 3.0 + 0.002 / texel;
+        let window = if instances.is_empty() {
+            None
+        } else if self.crop_shadows {
+            shadow_window(&clip_from_world, &light_clip_from_world, &lo, &hi, reach)
+        } else {
+            Some([0, 0, SHADOW_SIZE, SHADOW_SIZE])
+        };
         let fwd = camera.world_from_camera.rotation * Vector3::z();
         let cam = camera.world_from_camera.translation.vector;
         let u = FrameUniform {
             clip_from_world: to_cols(&clip_from_world),
-            light_clip_from_world: to_cols(&(ortho * light_view)),
+            light_clip_from_world: to_cols(&light_clip_from_world),
             camera_pos: [cam.x as f32, cam.y as f32, cam.z as f32, 1.0],
             camera_forward: [fwd.x as f32, fwd.y as f32, fwd.z as f32, 0.0],
             light_dir: [
@@ -560,9 +578,13 @@ impl Renderer {
         let t = self.targets.as_ref().expect("made");
         let mut enc = self.device.create_command_encoder(&Default::default());
         let zview = t.zbuf.create_view(&Default::default());
-        for (view, pipeline) in [
-            (&shadow_view, &self.shadow_pipeline),
-            (&zview, &self.prepass_pipeline),
+        for (view, pipeline, scissor) in [
+            (&shadow_view, &self.shadow_pipeline, window),
+            (
+                &zview,
+                &self.prepass_pipeline,
+                Some([0, 0, k.width, k.height]),
+            ),
         ] {
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("depth-only"),
@@ -579,6 +601,13 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
+            // The rasterizer leaves out what lies outside the scissor, and the
+            // texels inside come out as they would without it: the viewport, and so
+            // every triangle's texels, stay the same.
+            let Some([x, y, w, h]) = scissor else {
+                continue;
+            };
+            pass.set_scissor_rect(x, y, w, h);
             pass.set_pipeline(pipeline);
             pass.set_bind_group(0, &bind, &[]);
             pass.set_vertex_buffer(0, vbuf.slice(..));
@@ -645,6 +674,92 @@ impl Renderer {
         self.take_error()?;
         Ok(frame)
     }
+}
+
+/// The texels of a `SHADOW_SIZE` shadow map (x, y, width, height; rows down from the
+/// top) that hold every point of the camera's view frustum (`clip_from_world`) within
+/// the box `lo`..`hi`, widened by `reach` texels; `None` where no such point is.
+///
+/// The frustum and the box are each six half-spaces; the corners of their
+/// intersection (a convex polyhedron) are the points where three of the twelve planes
+/// meet and that lie in all twelve, and its shadow under the light's orthographic
+/// projection is bounded by theirs.
+fn shadow_window(
+    clip_from_world: &Matrix4<f64>,
+    light_clip_from_world: &Matrix4<f64>,
+    lo: &Point3<f64>,
+    hi: &Point3<f64>,
+    reach: f64,
+) -> Option<[u32; 4]> {
+    use nalgebra::{Matrix3, Vector4};
+    // Half-spaces a . (x, y, z, 1) >= 0: the clip volume's -w <= x, y <= w, 0 <= z <= w
+    // (wgpu's), and the box with a millimetre to spare.
+    let row = |i: usize| clip_from_world.row(i).transpose();
+    let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+    let m = 1e-3;
+    let mut planes = vec![r3 + r0, r3 - r0, r3 + r1, r3 - r1, r2, r3 - r2];
+    for axis in 0..3 {
+        let mut low = Vector4::zeros();
+        low[axis] = 1.0;
+        low[3] = -(lo[axis] - m);
+        let mut high = Vector4::zeros();
+        high[axis] = -1.0;
+        high[3] = hi[axis] + m;
+        planes.push(low);
+        planes.push(high);
+    }
+    // Each plane scaled so that its value at a point is a distance.
+    for p in &mut planes {
+        let n = p.fixed_rows::<3>(0).norm();
+        if n > 0.0 {
+            *p /= n;
+        }
+    }
+    let size = SHADOW_SIZE as f64;
+    let (mut tlo, mut thi) = ([f64::MAX; 2], [f64::MIN; 2]);
+    let mut any = false;
+    for i in 0..planes.len() {
+        for j in i + 1..planes.len() {
+            for k in j + 1..planes.len() {
+                let (a, b, c) = (&planes[i], &planes[j], &planes[k]);
+                let lhs = Matrix3::new(a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z);
+                let Some(inv) = lhs.try_inverse() else {
+                    continue;
+                };
+                let x = inv * Vector3::new(-a.w, -b.w, -c.w);
+                if !x.iter().all(|v| v.is_finite()) {
+                    continue;
+                }
+                let h = Vector4::new(x.x, x.y, x.z, 1.0);
+                if planes.iter().any(|p| p.dot(&h) < -1e-6) {
+                    continue;
+                }
+                let l = light_clip_from_world * h;
+                let t = [
+                    (l.x / l.w * 0.5 + 0.5) * size,
+                    (0.5 - l.y / l.w * 0.5) * size,
+                ];
+                for d in 0..2 {
+                    tlo[d] = tlo[d].min(t[d]);
+                    thi[d] = thi[d].max(t[d]);
+                }
+                any = true;
+            }
+        }
+    }
+    if !any {
+        return None;
+    }
+    let clamp = |v: f64| v.clamp(0.0, size) as u32;
+    let (x0, y0) = (
+        clamp((tlo[0] - reach).floor()),
+        clamp((tlo[1] - reach).floor()),
+    );
+    let (x1, y1) = (
+        clamp((thi[0] + reach).ceil()),
+        clamp((thi[1] + reach).ceil()),
+    );
+    (x1 > x0 && y1 > y0).then_some([x0, y0, x1 - x0, y1 - y0])
 }
 
 /// What the renderer asks of an adapter whose limits are `adapter` (`what` names it):
@@ -810,6 +925,153 @@ fn read_back(device: &wgpu::Device, t: &Targets) -> Result<Frame, RenderError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn light_clip() -> Matrix4<f64> {
+        let view = Matrix4::look_at_rh(
+            &Point3::new(-0.6, -0.4, 2.0),
+            &Point3::new(0.0, 0.0, 0.0),
+            &Vector3::z(),
+        );
+        let r = 1.0;
+        let (n, f) = (0.01, 4.0);
+        #[rustfmt::skip]
+        let ortho = Matrix4::new(
+            1.0 / r, 0.0, 0.0, 0.0,
+            0.0, 1.0 / r, 0.0, 0.0,
+            0.0, 0.0, -1.0 / (f - n), -n / (f - n),
+            0.0, 0.0, 0.0, 1.0,
+        );
+        ortho * view
+    }
+
+    fn texel_of(light: &Matrix4<f64>, p: &Point3<f64>) -> [f64; 2] {
+        let l = light * p.to_homogeneous();
+        let size = SHADOW_SIZE as f64;
+        [(l.x * 0.5 + 0.5) * size, (0.5 - l.y * 0.5) * size]
+    }
+
+    #[test]
+    fn the_shadow_window_holds_every_point_the_camera_sees_in_the_box() {
+        let light = light_clip();
+        let (lo, hi) = (Point3::new(-0.6, -0.6, -0.05), Point3::new(0.6, 0.6, 0.3));
+        let k = crate::render::Intrinsics::from_hfov(640, 480, 69.0);
+        let mut rng = crate::rng::Rng::new(3);
+        let mut smaller = 0;
+        for case in 0..40 {
+            let eye = Point3::new(
+                rng.range(-0.8, 0.8),
+                rng.range(-0.8, 0.8),
+                rng.range(0.1, 1.2),
+            );
+            let target = Point3::new(rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), 0.0);
+            let pose = crate::render::rig::look_at(&eye, &target).expect("pose");
+            let clip = k.clip_from_camera(0.02, 20.0) * pose.inverse().to_homogeneous();
+            let w = shadow_window(&clip, &light, &lo, &hi, 0.0)
+                .unwrap_or_else(|| panic!("case {case}: the camera looks into the box"));
+            // Points in the box that the camera sees (in front of it and inside its
+            // image) fall in the window.
+            let mut seen = 0;
+            for _ in 0..4000 {
+                let p = Point3::new(
+                    rng.range(lo.x, hi.x),
+                    rng.range(lo.y, hi.y),
+                    rng.range(lo.z, hi.z),
+                );
+                let c = clip * p.to_homogeneous();
+                if c.w <= 0.02 || c.x.abs() > c.w || c.y.abs() > c.w {
+                    continue;
+                }
+                seen += 1;
+                let t = texel_of(&light, &p);
+                assert!(
+                    t[0] >= w[0] as f64 - 1e-6
+                        && t[0] <= (w[0] + w[2]) as f64 + 1e-6
+                        && t[1] >= w[1] as f64 - 1e-6
+                        && t[1] <= (w[1] + w[3]) as f64 + 1e-6,
+                    "case {case}: {p} at texel {t:?} outside {w:?}"
+                );
+            }
+            assert!(seen > 0, "case {case}");
+            // And it lies within the box's own shadow, and is smaller than it where
+            // the camera sees part of the box.
+            let (mut b0, mut b1) = ([f64::MAX; 2], [f64::MIN; 2]);
+            for i in 0..8 {
+                let pick = |bit: usize, a: f64, b: f64| if i & bit == 0 { a } else { b };
+                let c = Point3::new(
+                    pick(1, lo.x, hi.x),
+                    pick(2, lo.y, hi.y),
+                    pick(4, lo.z, hi.z),
+                );
+                let t = texel_of(&light, &c);
+                for d in 0..2 {
+                    b0[d] = b0[d].min(t[d]);
+                    b1[d] = b1[d].max(t[d]);
+                }
+            }
+            for d in 0..2 {
+                assert!(
+                    w[d] as f64 >= b0[d].floor() - 1.0
+                        && (w[d] + w[d + 2]) as f64 <= b1[d].ceil() + 1.0,
+                    "case {case}: {w:?} beyond the box's shadow {b0:?}..{b1:?}"
+                );
+            }
+            let area = (w[2] * w[3]) as f64 / ((b1[0] - b0[0]) * (b1[1] - b0[1]));
+            if area < 0.5 {
+                smaller += 1;
+            }
+        }
+        assert!(
+            smaller >= 10,
+            "only {smaller} of 40 windows are under half the box's shadow"
+        );
+        // A camera looking away from the box sees none of it.
+        let pose =
+            crate::render::rig::look_at(&Point3::new(0.0, 0.0, 1.0), &Point3::new(0.0, 0.0, 3.0))
+                .expect("pose");
+        let clip = k.clip_from_camera(0.02, 20.0) * pose.inverse().to_homogeneous();
+        assert_eq!(shadow_window(&clip, &light, &lo, &hi, 3.0), None);
+    }
+
+    #[test]
+    fn cropping_the_shadow_map_changes_no_pixel() {
+        use crate::render::scene::{hand_camera, light, scene_camera, SceneMeshes};
+        use crate::robot::model::RobotModel;
+        use crate::sim::{SimConfig, SimWorld};
+        let scene = crate::scene::Scene::paper_objects().expect("scene");
+        let world =
+            SimWorld::new(&scene, RobotModel::panda(), SimConfig::default()).expect("world");
+        let inst = SceneMeshes::new(&scene, &world).instances(&world);
+        let l = light(&scene);
+        let rig = crate::render::rig::Rig::default_rig().expect("rig");
+        let mut cams = vec![hand_camera(&world), scene_camera(&scene, &rig)];
+        let mut rng = crate::rng::Rng::new(5);
+        for _ in 0..4 {
+            let eye = Point3::new(
+                rng.range(0.1, 0.8),
+                rng.range(-0.5, 0.5),
+                rng.range(0.2, 0.8),
+            );
+            let target = Point3::new(rng.range(0.3, 0.7), rng.range(-0.3, 0.3), 0.0);
+            cams.push(Camera {
+                intrinsics: crate::render::Intrinsics::from_hfov(320, 240, 69.0),
+                world_from_camera: crate::render::rig::look_at(&eye, &target).expect("pose"),
+            });
+        }
+        let mut r = Renderer::new().expect("the render tests need a GPU adapter");
+        for (i, cam) in cams.iter().enumerate() {
+            r.crop_shadows = true;
+            let cropped = r.render(cam, &inst, &l).expect("render");
+            r.crop_shadows = false;
+            let full = r.render(cam, &inst, &l).expect("render");
+            let moved = cropped
+                .color
+                .iter()
+                .zip(&full.color)
+                .filter(|(a, b)| a != b)
+                .count();
+            assert_eq!(moved, 0, "camera {i}: {moved} colour values differ");
+        }
+    }
 
     #[test]
     fn an_adapter_with_too_few_inter_stage_variables_is_a_clear_error() {
