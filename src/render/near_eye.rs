@@ -354,14 +354,16 @@ impl Renderer {
                 glint_coverage: Vec::with_capacity(n),
                 labels: Vec::with_capacity(n),
             };
+            // A channel at a time, each row an exact-size extend: a third of the time
+            // of four pushes a pixel (0.26 against 0.76 ms at 400x400).
             for y in 0..k.height as usize {
                 let start = y * row as usize;
-                for c in data[start..start + w * 4].chunks_exact(4) {
-                    img.intensity.push(c[0] as f32 / 255.0);
-                    img.pupil_coverage.push(c[1] as f32 / 255.0);
-                    img.glint_coverage.push(c[2] as f32 / 255.0);
-                    img.labels.push(c[3]);
-                }
+                let px = &data[start..start + w * 4];
+                let level = |c: usize| px.chunks_exact(4).map(move |p| p[c] as f32 / 255.0);
+                img.intensity.extend(level(0));
+                img.pupil_coverage.extend(level(1));
+                img.glint_coverage.extend(level(2));
+                img.labels.extend(px.chunks_exact(4).map(|p| p[3]));
             }
             img
         };
