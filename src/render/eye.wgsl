@@ -333,26 +333,44 @@ fn vs_full(@builtin(vertex_index) i: u32) -> Params {
     return o;
 }
 
+// The first pass's output: the pixel from its centre sample, and whether it takes the
+// n x n samples (depth 0; 1 where not), which the second pass's depth test reads.
+struct FirstPass {
+    @location(0) color: vec4<f32>,
+    @builtin(frag_depth) more: f32,
+};
+
+// The grey level of a pixel whose samples summed `sum` over `k`, with sensor noise:
+// read noise plus shot noise.
+fn finish(sum: f32, k: f32, centre: vec2<f32>) -> f32 {
+    var v = U.optics.y * sum / k;
+    let seed = vec2<f32>(centre.x + U.cam_x.w, centre.y + U.cam_y.w);
+    v += gauss(seed) * U.optics.z * (1.0 + 2.0 * sqrt(max(v, 0.0)));
+    return clamp(v, 0.0, 1.0);
+}
+
+// The pixel's ray through `off` (in pixels) from its centre.
+fn ray(centre: vec2<f32>, off: vec2<f32>) -> vec3<f32> {
+    let dc = (centre + off - U.intr.zw) * (1.0 / U.intr.xy);
+    return normalize(U.cam_x.xyz * dc.x + U.cam_y.xyz * dc.y + U.cam_z.xyz);
+}
+
 @fragment
-fn fs_eye(params: Params) -> @location(0) vec4<f32> {
+fn fs_eye(params: Params) -> FirstPass {
     U = params;
-    let gid = vec2<u32>(u32(U.frag.x), u32(U.frag.y));
-    let centre = vec2<f32>(f32(gid.x), f32(gid.y));
+    let centre = vec2<f32>(f32(u32(U.frag.x)), f32(u32(U.frag.y)));
     let n = SAMPLES;
     let spread = U.optics.w;
-    let inv_f = 1.0 / U.intr.xy;
-    let o = U.cam_pos.xyz;
     // The pixel's centre sample first. With its neighbours' it tells whether an edge
     // between surfaces, lash strands or rims, or a glint, lies among the pixel's
     // samples (up to (1/2 - 1/2n) * spread pixels off centre; the test looks half as
     // far again): for each edge a quantity that is 0 on it, and whether the pixel is
     // nearer its 0 than its change from pixel to pixel allows (`near`). Only such
-    // pixels, about one in ten, take the n x n samples; where no edge is near, those
-    // samples would all see one surface, and their mean differs from the centre
-    // sample by the shading's curvature alone (tests/render.rs compares the two).
-    // Lavapipe skips the branch for a group of pixels that has none (85-90 % of them).
-    let dc0 = (centre - U.intr.zw) * inv_f;
-    let h = shade(o, normalize(U.cam_x.xyz * dc0.x + U.cam_y.xyz * dc0.y + U.cam_z.xyz));
+    // pixels, about one in ten, take the n x n samples, in the second pass
+    // (`fs_samples`); where no edge is near, those samples would all see one surface,
+    // and their mean differs from the centre sample by the shading's curvature alone
+    // (tests/render.rs compares the two).
+    let h = shade(U.cam_pos.xyz, ray(centre, vec2<f32>(0.0)));
     let reach = 1.5 * (0.5 - 0.5 / f32(n)) * spread;
     // Derivatives must be taken where every pixel of a quad takes them: all first.
     let n_shell = near(h.lid_disc, reach);
@@ -386,30 +404,38 @@ fn fs_eye(params: Params) -> @location(0) vec4<f32> {
     let lashes = lash_band && (n_strand || n_tip);
     let iris = n_pupil || n_iris || (fine_fibres && h.label == IRIS) || h.glint_term > 0.01;
     let edge = n_shell || cornea || bulge || eyeball || margins || lashes || (h.on_cornea && iris);
-    var sum = h.value;
-    var pupil = select(0.0, 1.0, h.label == PUPIL);
-    var glint = h.glint;
-    var k = 1.0;
-    if ((edge || !ADAPTIVE) && n > 1u) {
-        sum = 0.0;
-        pupil = 0.0;
-        glint = 0.0;
-        k = f32(n * n);
-        for (var j = 0u; j < n; j++) {
-            for (var i = 0u; i < n; i++) {
-                let off = (vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5;
-                let dc = (centre + off * spread - U.intr.zw) * inv_f;
-                let d = normalize(U.cam_x.xyz * dc.x + U.cam_y.xyz * dc.y + U.cam_z.xyz);
-                let hit = shade(o, d);
-                sum += hit.value;
-                pupil += select(0.0, 1.0, hit.label == PUPIL);
-                glint += hit.glint;
-            }
+    // The samples are taken in a second pass over the pixels this one marks, not in a
+    // branch here: lavapipe ran this pass 1.6 times as long with the samples in a
+    // branch that no pixel took (a loop of cheap work there cost 6 %), and its depth
+    // test skips the second pass's unmarked pixels before their shader runs.
+    var out: FirstPass;
+    let pupil = select(0.0, 1.0, h.label == PUPIL);
+    out.color = vec4<f32>(finish(h.value, 1.0, centre), pupil, h.glint, f32(h.label) / 255.0);
+    out.more = select(1.0, 0.0, (edge || !ADAPTIVE) && n > 1u);
+    return out;
+}
+
+// The second pass, over the pixels the first marked: the mean of the n x n samples
+// (and the share of them that see the pupil or a glint) in place of the centre
+// sample. The label (alpha) stays the centre sample's.
+@fragment
+fn fs_samples(params: Params) -> @location(0) vec4<f32> {
+    U = params;
+    let centre = vec2<f32>(f32(u32(U.frag.x)), f32(u32(U.frag.y)));
+    let n = SAMPLES;
+    let spread = U.optics.w;
+    var sum = 0.0;
+    var pupil = 0.0;
+    var glint = 0.0;
+    for (var j = 0u; j < n; j++) {
+        for (var i = 0u; i < n; i++) {
+            let off = (vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5;
+            let hit = shade(U.cam_pos.xyz, ray(centre, off * spread));
+            sum += hit.value;
+            pupil += select(0.0, 1.0, hit.label == PUPIL);
+            glint += hit.glint;
         }
     }
-    var v = U.optics.y * sum / k;
-    // Sensor noise: read noise plus shot noise.
-    let seed = vec2<f32>(centre.x + U.cam_x.w, centre.y + U.cam_y.w);
-    v += gauss(seed) * U.optics.z * (1.0 + 2.0 * sqrt(max(v, 0.0)));
-    return vec4<f32>(clamp(v, 0.0, 1.0), pupil / k, glint / k, f32(h.label) / 255.0);
+    let k = f32(n * n);
+    return vec4<f32>(finish(sum, k, centre), pupil / k, glint / k, 0.0);
 }

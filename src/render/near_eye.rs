@@ -91,17 +91,38 @@ struct EyeUniform {
 pub(super) struct EyePipeline {
     module: wgpu::ShaderModule,
     layout: wgpu::PipelineLayout,
-    /// One pipeline per number of samples per axis and sampling (adaptive or not):
-    /// a loop bound and a branch, fixed when the pipeline is made (see `eye.wgsl`).
-    pipelines: Vec<((u32, bool), wgpu::RenderPipeline)>,
+    /// The two passes' pipelines per number of samples per axis and sampling
+    /// (adaptive or not): a loop bound and a branch, fixed when the pipeline is made
+    /// (see `eye.wgsl`).
+    pipelines: Vec<((u32, bool), Passes)>,
     uniform: wgpu::Buffer,
     /// The uniform's bind group, made once.
     bind: wgpu::BindGroup,
-    /// Target texture, readback buffer, size, padded row bytes.
-    target: Option<(wgpu::Texture, wgpu::Buffer, (u32, u32), u32)>,
+    target: Option<Target>,
+}
+
+/// What a near-eye image is drawn into and read back from, for one size.
+struct Target {
+    color: wgpu::Texture,
+    /// The first pass's marks.
+    marks: wgpu::Texture,
+    readback: wgpu::Buffer,
+    dims: (u32, u32),
+    /// Bytes of a row in the readback buffer.
+    row: u32,
+}
+
+/// The near-eye image's two passes: every pixel's centre sample, marking (in a depth
+/// buffer) the pixels that an edge crosses, and the n x n samples of those pixels.
+#[derive(Clone)]
+struct Passes {
+    centre: wgpu::RenderPipeline,
+    samples: wgpu::RenderPipeline,
 }
 
 const EYE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
+/// The first pass's marks: depth 0 where a pixel takes the samples, 1 where not.
+const MARK_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth16Unorm;
 
 /// The values the near-eye shader's vertex stage hands its fragment stage (`Params`
 /// in `eye.wgsl`): the device must allow as many inter-stage variables.
@@ -151,48 +172,77 @@ impl EyePipeline {
         }
     }
 
-    /// The pipeline for `samples` per axis, sampling adaptively or not, made on first
+    /// The passes for `samples` per axis, sampling adaptively or not, made on first
     /// use.
     fn pipeline(
         &mut self,
         device: &wgpu::Device,
         samples: u32,
         adaptive: bool,
-    ) -> Result<wgpu::RenderPipeline, RenderError> {
+    ) -> Result<Passes, RenderError> {
         let key = (samples, adaptive);
         if let Some((_, p)) = self.pipelines.iter().find(|(k, _)| *k == key) {
             return Ok(p.clone());
         }
-        // A full-screen fragment pass (on lavapipe as fast as the same code
-        // as a compute shader, and simpler to read back).
+        // Full-screen fragment passes (on lavapipe as fast as the same code as a
+        // compute shader, and simpler to read back).
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let p = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("eye"),
-            layout: Some(&self.layout),
-            vertex: wgpu::VertexState {
-                module: &self.module,
-                entry_point: Some("vs_full"),
-                compilation_options: Default::default(),
-                buffers: &[],
-            },
-            primitive: wgpu::PrimitiveState::default(),
-            depth_stencil: None,
-            multisample: wgpu::MultisampleState::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &self.module,
-                entry_point: Some("fs_eye"),
-                compilation_options: wgpu::PipelineCompilationOptions {
-                    constants: &[
-                        ("SAMPLES", samples as f64),
-                        ("ADAPTIVE", if adaptive { 1.0 } else { 0.0 }),
-                    ],
-                    ..Default::default()
+        let constants = [
+            ("SAMPLES", samples as f64),
+            ("ADAPTIVE", if adaptive { 1.0 } else { 0.0 }),
+        ];
+        let make = |entry: &str, depth: wgpu::DepthStencilState, writes: wgpu::ColorWrites| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(entry),
+                layout: Some(&self.layout),
+                vertex: wgpu::VertexState {
+                    module: &self.module,
+                    entry_point: Some("vs_full"),
+                    compilation_options: Default::default(),
+                    buffers: &[],
                 },
-                targets: &[Some(EYE_FORMAT.into())],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+                primitive: wgpu::PrimitiveState::default(),
+                depth_stencil: Some(depth),
+                multisample: wgpu::MultisampleState::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &self.module,
+                    entry_point: Some(entry),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants: &constants,
+                        ..Default::default()
+                    },
+                    targets: &[Some(wgpu::ColorTargetState {
+                        format: EYE_FORMAT,
+                        blend: None,
+                        write_mask: writes,
+                    })],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let marks = |write: bool, compare: wgpu::CompareFunction| wgpu::DepthStencilState {
+            format: MARK_FORMAT,
+            depth_write_enabled: Some(write),
+            depth_compare: Some(compare),
+            stencil: wgpu::StencilState::default(),
+            bias: wgpu::DepthBiasState::default(),
+        };
+        let p = Passes {
+            // Writes every pixel and its mark.
+            centre: make(
+                "fs_eye",
+                marks(true, wgpu::CompareFunction::Always),
+                wgpu::ColorWrites::ALL,
+            ),
+            // Runs where the mark is 0 (the full-screen triangle's depth), and keeps
+            // the first pass's label.
+            samples: make(
+                "fs_samples",
+                marks(false, wgpu::CompareFunction::Equal),
+                wgpu::ColorWrites::COLOR,
+            ),
+        };
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(RenderError::Device(e.to_string()));
         }
@@ -304,37 +354,81 @@ impl Renderer {
         };
         queue.write_buffer(&pipe.uniform, 0, bytemuck::bytes_of(&u));
         let dims = (k.width, k.height);
-        if pipe.target.as_ref().map(|t| t.2 != dims).unwrap_or(true) {
+        if pipe.target.as_ref().map(|t| t.dims != dims).unwrap_or(true) {
             let usage = wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC;
             let tex = super::gpu::texture(&device, "eye", EYE_FORMAT, usage, k.width, k.height);
+            let marks = super::gpu::texture(
+                &device,
+                "eye-marks",
+                MARK_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT,
+                k.width,
+                k.height,
+            );
             let row = super::gpu::padded_row(k.width, 4);
             let readback =
                 super::gpu::readback_buffer(&device, "eye-readback", row as u64 * k.height as u64);
-            pipe.target = Some((tex, readback, dims, row));
+            pipe.target = Some(Target {
+                color: tex,
+                marks,
+                readback,
+                dims,
+                row,
+            });
         }
-        let (tex, readback, _, row) = pipe.target.as_ref().expect("made");
+        let Target {
+            color: tex,
+            marks,
+            readback,
+            row,
+            ..
+        } = pipe.target.as_ref().expect("made");
         let view = tex.create_view(&Default::default());
+        let marks_view = marks.create_view(&Default::default());
         let row = *row;
         let bind = &pipe.bind;
         let mut enc = device.create_command_encoder(&Default::default());
-        {
+        // The centre samples and marks, then (with more than one sample a pixel) the
+        // marked pixels' samples over them.
+        let second = (samples > 1).then_some(&pipeline.samples);
+        for (i, p) in std::iter::once(&pipeline.centre).chain(second).enumerate() {
+            let first = i == 0;
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("eye"),
+                label: Some(if first { "eye" } else { "eye-samples" }),
                 color_attachments: &[Some(wgpu::RenderPassColorAttachment {
                     view: &view,
                     depth_slice: None,
                     resolve_target: None,
                     ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color::BLACK),
+                        load: if first {
+                            wgpu::LoadOp::Clear(wgpu::Color::BLACK)
+                        } else {
+                            wgpu::LoadOp::Load
+                        },
                         store: wgpu::StoreOp::Store,
                     },
                 })],
-                depth_stencil_attachment: None,
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &marks_view,
+                    depth_ops: Some(wgpu::Operations {
+                        load: if first {
+                            wgpu::LoadOp::Clear(1.0)
+                        } else {
+                            wgpu::LoadOp::Load
+                        },
+                        store: if first {
+                            wgpu::StoreOp::Store
+                        } else {
+                            wgpu::StoreOp::Discard
+                        },
+                    }),
+                    stencil_ops: None,
+                }),
                 timestamp_writes: None,
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(&pipeline);
+            pass.set_pipeline(p);
             pass.set_bind_group(0, bind, &[]);
             pass.draw(0..3, 0..1);
         }
