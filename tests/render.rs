@@ -147,7 +147,8 @@ fn weighted_centroid(
     (sw > 0.0).then(|| [sx / sw, sy / sw])
 }
 
-/// Adaptive sampling (2x2 samples only where an edge crosses the pixel) against 2x2
+/// Adaptive sampling (2x2 samples only where an edge crosses the pixel, and the iris
+/// fibres' mean texture where only fine fibres do) against 2x2
 /// samples in every pixel: the pupil's and glints' coverage must be the same, and the
 /// grey levels must differ only by the shading's curvature across a pixel. An edge the
 /// test misses would show as a pixel off by a large part of the step across it.
@@ -199,8 +200,9 @@ fn adaptive_sampling_matches_sampling_every_pixel() {
             }
         }
     }
-    // Here at most 0.027 (7 of 255 levels); a missed lash tip or limbus was 0.05-0.2.
-    assert!(worst < 0.04, "grey levels differ by up to {worst}");
+    // Here at most 0.020 (5 of 255 levels); a missed lash tip or limbus was 0.05-0.2,
+    // a glint's tail over the iris 0.03, and the iris fibres' texture across its seam 0.05.
+    assert!(worst < 0.03, "grey levels differ by up to {worst}");
 }
 
 #[test]

@@ -75,6 +75,9 @@ var<private> U: Params;
 override SAMPLES: u32 = 2u;
 override ADAPTIVE: bool = true;
 
+// The iris fibres a radian about the optical axis.
+const FIBRES: f32 = 40.0;
+
 const SKIN: u32 = 1u;
 const LASH: u32 = 2u;
 const SCLERA: u32 = 3u;
@@ -96,6 +99,14 @@ fn noise2(p: vec2<f32>) -> f32 {
     let a = mix(hash2(i), hash2(i + vec2<f32>(1.0, 0.0)), w.x);
     let b = mix(hash2(i + vec2<f32>(0.0, 1.0)), hash2(i + vec2<f32>(1.0, 1.0)), w.x);
     return mix(a, b, w.y);
+}
+
+// The iris fibres' texture at fibre coordinate `at`: one value a fibre, blended
+// smoothly between fibres.
+fn fibre(at: f32) -> f32 {
+    let fi = floor(at);
+    let ff = at - fi;
+    return mix(hash2(vec2<f32>(fi, U.misc.w)), hash2(vec2<f32>(fi + 1.0, U.misc.w)), ff * ff * (3.0 - 2.0 * ff));
 }
 
 // Distance along the unit ray to the sphere's near side, -1 where the ray misses it.
@@ -190,6 +201,9 @@ struct Hit {
     pupil_edge: f32,    // the pupil's and the iris' rims, in the iris plane
     iris_edge: f32,
     fibre_at: f32,      // the iris fibres' coordinate: one fibre per unit
+    // The fibre texture's value here, and the value's change with it (0 off the iris).
+    fibre: f32,
+    fibre_gain: f32,
     glint_term: f32,
     on_cornea: bool,
     in_fissure: bool,
@@ -230,10 +244,8 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     let in_pupil = crosses && rq < U.pupil.w;
     let in_iris = crosses && !in_pupil && rq < U.axis.w;
     // Radial fibres and a darker collarette.
-    let fibre_at = atan2(dot(rel, U.iris_v.xyz), dot(rel, U.iris_u.xyz)) * 40.0;
-    let fi = floor(fibre_at);
-    let ff = fibre_at - fi;
-    let fib = mix(hash2(vec2<f32>(fi, U.misc.w)), hash2(vec2<f32>(fi + 1.0, U.misc.w)), ff * ff * (3.0 - 2.0 * ff));
+    let fibre_at = atan2(dot(rel, U.iris_v.xyz), dot(rel, U.iris_u.xyz)) * FIBRES;
+    let fib = fibre(fibre_at);
     let ring = smoothstep(U.pupil.w, U.pupil.w + 0.8, rq);
     let iris = (0.26 + 0.14 * fib) * (0.75 + 0.25 * ring);
     let cornea_k = select(select(0.55, iris, in_iris), 0.03, in_pupil);
@@ -262,7 +274,10 @@ fn shade(o: vec3<f32>, d: vec3<f32>) -> Hit {
     var label = select(SKIN, LASH, is_lash);
     label = select(label, cornea_label, is_cornea);
     label = select(label, SCLERA, sclera);
-    h.value = select(k * irradiance(p, n) + c + c2, 0.3 + ambient, background);
+    let irr = irradiance(p, n);
+    h.value = select(k * irr + c + c2, 0.3 + ambient, background);
+    h.fibre = fib;
+    h.fibre_gain = select(0.0, 0.14 * (0.75 + 0.25 * ring) * irr, is_cornea && in_iris && !background);
     h.label = select(label, SKIN, background);
     h.glint = select(0.0, 1.0, is_cornea && !background && g > 0.5);
     h.lid_disc = disc(o, d, U.eye.xyz, U.lid.x);
@@ -366,8 +381,8 @@ fn fs_eye(params: Params) -> FirstPass {
     // samples (up to (1/2 - 1/2n) * spread pixels off centre; the test looks half as
     // far again): for each edge a quantity that is 0 on it, and whether the pixel is
     // nearer its 0 than its change from pixel to pixel allows (`near`). Only such
-    // pixels, about one in ten, take the n x n samples, in the second pass
-    // (`fs_samples`); where no edge is near, those samples would all see one surface,
+    // pixels take the n x n samples, in the second pass (`fs_samples`); where no
+    // edge is near, those samples would all see one surface,
     // and their mean differs from the centre sample by the shading's curvature alone
     // (tests/render.rs compares the two).
     let h = shade(U.cam_pos.xyz, ray(centre, vec2<f32>(0.0)));
@@ -386,7 +401,10 @@ fn fs_eye(params: Params) -> FirstPass {
     let n_iris = near(h.iris_edge, reach);
     // The fibres are smooth, but where four or more pass through a pixel's width the
     // centre sample no longer stands for the pixel.
-    let fine_fibres = fwidthFine(h.fibre_at) > 0.25;
+    let fibre_dx = dpdxFine(h.fibre_at);
+    let fibre_dy = dpdyFine(h.fibre_at);
+    let fibre_w = abs(fibre_dx) + abs(fibre_dy);
+    let fine_fibres = fibre_w > 0.25;
     // Each test counts where its edge can be seen: the cornea's outline and the cap's
     // border where nothing hides the cornea (in the fissure, off the lid shell, or
     // bulging before the lids); its passing in front of the lids on the cap; the
@@ -402,15 +420,38 @@ fn fs_eye(params: Params) -> FirstPass {
     let margins = on_shell && ((n_upper && h.lid.lower > -1.0) || (n_lower && h.lid.upper < 1.0));
     let lash_band = h.lid.upper < 1.0 && h.lid.upper > -3.0 && h.lid.lower > -1.0 && on_shell;
     let lashes = lash_band && (n_strand || n_tip);
-    let iris = n_pupil || n_iris || (fine_fibres && h.label == IRIS) || h.glint_term > 0.01;
-    let edge = n_shell || cornea || bulge || eyeball || margins || lashes || (h.on_cornea && iris);
+    // (A glint's tail counts from 0.003: at 0.01, tails over the iris that a sample
+    // saw brighter were 0.03 off.)
+    let rims = n_pupil || n_iris || h.glint_term > 0.003;
+    let others = n_shell || cornea || bulge || eyeball || margins || lashes || (h.on_cornea && rims);
+    let fibres = h.on_cornea && fine_fibres && h.label == IRIS;
+    // Where the fine fibres alone call for the samples (half the pixels that would
+    // take them), the samples would differ from the centre only in the fibre texture
+    // and the shading's curvature: such a pixel takes, in place of its centre's
+    // texture, the texture's mean at the samples' fibre coordinates, found from the
+    // coordinate's change to the neighbouring pixels. Not within 6 degrees of the upper
+    // lid's margin (the lash tests miss tips over the iris where the cornea bulges
+    // before the lids; the fibres' test caught them), nor within three pixels of the
+    // texture's seam, where the fibres' angle turns from pi to -pi and their texture
+    // jumps.
+    let to_seam = FIBRES * 3.14159265 - abs(h.fibre_at);
+    let fibre_mean = fibres && !others && h.lid.upper < -6.0 && to_seam > 3.0 * fibre_w;
+    var fibre_sum = 0.0;
+    for (var j = 0u; j < n; j++) {
+        for (var i = 0u; i < n; i++) {
+            let off = ((vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5) * spread;
+            fibre_sum += fibre(h.fibre_at + fibre_dx * off.x + fibre_dy * off.y);
+        }
+    }
+    let value = select(h.value, h.value + h.fibre_gain * (fibre_sum / f32(n * n) - h.fibre), fibre_mean);
+    let edge = others || (fibres && !fibre_mean);
     // The samples are taken in a second pass over the pixels this one marks, not in a
     // branch here: lavapipe ran this pass 1.6 times as long with the samples in a
     // branch that no pixel took (a loop of cheap work there cost 6 %), and its depth
     // test skips the second pass's unmarked pixels before their shader runs.
     var out: FirstPass;
     let pupil = select(0.0, 1.0, h.label == PUPIL);
-    out.color = vec4<f32>(finish(h.value, 1.0, centre), pupil, h.glint, f32(h.label) / 255.0);
+    out.color = vec4<f32>(finish(value, 1.0, centre), pupil, h.glint, f32(h.label) / 255.0);
     out.more = select(1.0, 0.0, (edge || !ADAPTIVE) && n > 1u);
     return out;
 }
