@@ -148,10 +148,10 @@ fn weighted_centroid(
 }
 
 /// Adaptive sampling (2x2 samples only where an edge crosses the pixel, and the iris
-/// fibres' mean texture where only fine fibres do) against 2x2
-/// samples in every pixel: the pupil's and glints' coverage must be the same, and the
-/// grey levels must differ only by the shading's curvature across a pixel. An edge the
-/// test misses would show as a pixel off by a large part of the step across it.
+/// fibres' mean texture where only fine fibres do) against 2x2 samples in every pixel:
+/// the pupil's and glints' coverage must be the same, and the grey levels must differ
+/// only by the shading's curvature across a pixel. An edge the test misses would show
+/// as a pixel off by a large part of the step across it.
 #[test]
 fn adaptive_sampling_matches_sampling_every_pixel() {
     let rig = Rig::default_rig().expect("rig");
