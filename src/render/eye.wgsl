@@ -364,6 +364,12 @@ fn finish(sum: f32, k: f32, centre: vec2<f32>) -> f32 {
     return clamp(v, 0.0, 1.0);
 }
 
+// Sample (i, j) of a pixel's n x n, in pixels from its centre: a grid `spread` pixels
+// wide.
+fn sample_offset(i: u32, j: u32, n: u32, spread: f32) -> vec2<f32> {
+    return ((vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5) * spread;
+}
+
 // The pixel's ray through `off` (in pixels) from its centre.
 fn ray(centre: vec2<f32>, off: vec2<f32>) -> vec3<f32> {
     let dc = (centre + off - U.intr.zw) * (1.0 / U.intr.xy);
@@ -381,10 +387,10 @@ fn fs_eye(params: Params) -> FirstPass {
     // samples (up to (1/2 - 1/2n) * spread pixels off centre; the test looks half as
     // far again): for each edge a quantity that is 0 on it, and whether the pixel is
     // nearer its 0 than its change from pixel to pixel allows (`near`). Only such
-    // pixels take the n x n samples, in the second pass (`fs_samples`); where no
-    // edge is near, those samples would all see one surface,
-    // and their mean differs from the centre sample by the shading's curvature alone
-    // (tests/render.rs compares the two).
+    // pixels take the n x n samples, in the second pass (`fs_samples`); where no edge
+    // is near, those samples would all see one surface, and their mean differs from
+    // the centre sample by the shading's curvature alone (tests/render.rs compares
+    // the two).
     let h = shade(U.cam_pos.xyz, ray(centre, vec2<f32>(0.0)));
     let reach = 1.5 * (0.5 - 0.5 / f32(n)) * spread;
     // Derivatives must be taken where every pixel of a quad takes them: all first.
@@ -439,7 +445,7 @@ fn fs_eye(params: Params) -> FirstPass {
     var fibre_sum = 0.0;
     for (var j = 0u; j < n; j++) {
         for (var i = 0u; i < n; i++) {
-            let off = ((vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5) * spread;
+            let off = sample_offset(i, j, n, spread);
             fibre_sum += fibre(h.fibre_at + fibre_dx * off.x + fibre_dy * off.y);
         }
     }
@@ -470,8 +476,7 @@ fn fs_samples(params: Params) -> @location(0) vec4<f32> {
     var glint = 0.0;
     for (var j = 0u; j < n; j++) {
         for (var i = 0u; i < n; i++) {
-            let off = (vec2<f32>(f32(i), f32(j)) + 0.5) / f32(n) - 0.5;
-            let hit = shade(U.cam_pos.xyz, ray(centre, off * spread));
+            let hit = shade(U.cam_pos.xyz, ray(centre, sample_offset(i, j, n, spread)));
             sum += hit.value;
             pupil += select(0.0, 1.0, hit.label == PUPIL);
             glint += hit.glint;
