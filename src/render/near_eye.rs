@@ -468,3 +468,21 @@ impl Renderer {
         Ok(img)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    /// What `Renderer::new` asks the device for must be what the shader hands on: one
+    /// inter-stage variable per `@location` of `Params` in `eye.wgsl`.
+    #[test]
+    fn the_inter_stage_count_is_the_shaders() {
+        let src = include_str!("eye.wgsl");
+        let start = src.find("struct Params {").expect("Params in eye.wgsl");
+        let len = src[start..].find("};").expect("the end of Params");
+        let locations = src[start..start + len].matches("@location(").count();
+        assert_eq!(
+            locations as u32,
+            super::EYE_INTER_STAGE_VARIABLES,
+            "eye.wgsl's Params has {locations} locations"
+        );
+    }
+}
