@@ -76,6 +76,8 @@ const DEPTH_M_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Float;
 const ID_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const ZBUF_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 const SHADOW_SIZE: u32 = 1024;
+/// How far along its normal a point is moved before its shadow lookup (against acne).
+const SHADOW_NORMAL_OFFSET_M: f64 = 0.002;
 
 struct Targets {
     width: u32,
@@ -499,33 +501,13 @@ impl Renderer {
             Vector3::z()
         };
         let light_view = Matrix4::look_at_rh(&eye, &centre, &up);
-        // Orthographic, depth to [0, 1] as wgpu wants.
-        let (n, f) = (0.01, radius * 4.0);
-        let ortho = Matrix4::new(
-            1.0 / radius,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            1.0 / radius,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-            -1.0 / (f - n),
-            -n / (f - n),
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        );
-        let light_clip_from_world = ortho * light_view;
+        let light_clip_from_world = light_ortho(radius) * light_view;
         // The shadow map's texels that the camera's pixels can look up: where the
         // camera's frustum, within the geometry's bounds, falls in the light's view,
         // widened by the lookup's reach (its four taps span four texels around the
         // point, moved along the normal by 2 mm first).
         let texel = 2.0 * radius / SHADOW_SIZE as f64;
-        let reach = 3.0 + 0.002 / texel;
+        let reach = 3.0 + SHADOW_NORMAL_OFFSET_M / texel;
         let window = if instances.is_empty() {
             None
         } else if self.crop_shadows {
@@ -546,7 +528,12 @@ impl Renderer {
                 dir.z as f32,
                 light.intensity as f32,
             ],
-            params: [light.ambient as f32, 0.001, 0.0, 0.0],
+            params: [
+                light.ambient as f32,
+                0.001,
+                SHADOW_NORMAL_OFFSET_M as f32,
+                0.0,
+            ],
         };
         self.queue
             .write_buffer(&self.uniform, 0, bytemuck::bytes_of(&u));
@@ -674,6 +661,30 @@ impl Renderer {
         self.take_error()?;
         Ok(frame)
     }
+}
+
+/// The light's orthographic projection of a scene `radius` around the point it looks at
+/// from `2 radius` away: depth to [0, 1], as wgpu wants.
+fn light_ortho(radius: f64) -> Matrix4<f64> {
+    let (n, f) = (0.01, radius * 4.0);
+    Matrix4::new(
+        1.0 / radius,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        1.0 / radius,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        -1.0 / (f - n),
+        -n / (f - n),
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+    )
 }
 
 /// The texels of a `SHADOW_SIZE` shadow map (x, y, width, height; rows down from the
@@ -932,16 +943,7 @@ mod tests {
             &Point3::new(0.0, 0.0, 0.0),
             &Vector3::z(),
         );
-        let r = 1.0;
-        let (n, f) = (0.01, 4.0);
-        #[rustfmt::skip]
-        let ortho = Matrix4::new(
-            1.0 / r, 0.0, 0.0, 0.0,
-            0.0, 1.0 / r, 0.0, 0.0,
-            0.0, 0.0, -1.0 / (f - n), -n / (f - n),
-            0.0, 0.0, 0.0, 1.0,
-        );
-        ortho * view
+        light_ortho(1.0) * view
     }
 
     fn texel_of(light: &Matrix4<f64>, p: &Point3<f64>) -> [f64; 2] {

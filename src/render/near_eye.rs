@@ -113,11 +113,12 @@ struct Target {
 }
 
 /// The near-eye image's two passes: every pixel's centre sample, marking (in a depth
-/// buffer) the pixels that an edge crosses, and the n x n samples of those pixels.
+/// buffer) the pixels that an edge crosses, and the n x n samples of those pixels
+/// (none at one sample a pixel).
 #[derive(Clone)]
 struct Passes {
     centre: wgpu::RenderPipeline,
-    samples: wgpu::RenderPipeline,
+    samples: Option<wgpu::RenderPipeline>,
 }
 
 const EYE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
@@ -237,11 +238,13 @@ impl EyePipeline {
             ),
             // Runs where the mark is 0 (the full-screen triangle's depth), and keeps
             // the first pass's label.
-            samples: make(
-                "fs_samples",
-                marks(false, wgpu::CompareFunction::Equal),
-                wgpu::ColorWrites::COLOR,
-            ),
+            samples: (samples > 1).then(|| {
+                make(
+                    "fs_samples",
+                    marks(false, wgpu::CompareFunction::Equal),
+                    wgpu::ColorWrites::COLOR,
+                )
+            }),
         };
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(RenderError::Device(e.to_string()));
@@ -390,7 +393,7 @@ impl Renderer {
         let mut enc = device.create_command_encoder(&Default::default());
         // The centre samples and marks, then (with more than one sample a pixel) the
         // marked pixels' samples over them.
-        let second = (samples > 1).then_some(&pipeline.samples);
+        let second = pipeline.samples.as_ref();
         for (i, p) in std::iter::once(&pipeline.centre).chain(second).enumerate() {
             let first = i == 0;
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {

@@ -10,7 +10,8 @@ struct Frame {
     camera_forward: vec4<f32>,
     // Direction the light travels (xyz), intensity (w).
     light_dir: vec4<f32>,
-    // Ambient (x), shadow bias (y).
+    // Ambient (x), shadow bias (y), how far along its normal a point moves before its
+    // shadow lookup (z; metres).
     params: vec4<f32>,
 };
 
@@ -77,7 +78,7 @@ fn noise3(p: vec3<f32>) -> f32 {
 }
 
 fn shadow_factor(world: vec3<f32>, n: vec3<f32>) -> f32 {
-    let lc = frame.light_clip_from_world * vec4<f32>(world + n * 0.002, 1.0);
+    let lc = frame.light_clip_from_world * vec4<f32>(world + n * frame.params.z, 1.0);
     let ndc = lc.xyz / lc.w;
     let uv = vec2<f32>(ndc.x * 0.5 + 0.5, 0.5 - ndc.y * 0.5);
     if (uv.x < 0.0 || uv.x > 1.0 || uv.y < 0.0 || uv.y > 1.0 || ndc.z > 1.0) {
