@@ -24,7 +24,8 @@ pub enum RenderError {
     Camera { what: String, why: String },
 }
 
-/// One mesh placed in the world.
+/// One mesh placed in the world. It must be closed and wound counter-clockwise seen
+/// from outside, as `TriMesh`'s shapes are: the camera's passes draw no back faces.
 #[derive(Clone, Debug)]
 pub struct Instance {
     pub mesh: Arc<TriMesh>,
@@ -230,10 +231,19 @@ impl Renderer {
             step_mode: wgpu::VertexStepMode::Vertex,
             attributes: &attributes,
         };
+        // The light's pass draws both sides of every triangle. The camera's passes
+        // draw front faces alone: every mesh is closed and wound counter-clockwise seen
+        // from outside (see `TriMesh`, and the test in scene.rs), so a back face is
+        // always hidden behind a front one. Culling them leaves every pixel as it was
+        // and took about a tenth off an RGB-D frame on lavapipe.
         let primitive = wgpu::PrimitiveState {
             topology: wgpu::PrimitiveTopology::TriangleList,
             cull_mode: None,
             ..Default::default()
+        };
+        let camera_primitive = wgpu::PrimitiveState {
+            cull_mode: Some(wgpu::Face::Back),
+            ..primitive
         };
         // Passes that test Less write depth; the shaded pass tests Equal against the
         // pre-pass's depth and leaves it as it is.
@@ -251,7 +261,7 @@ impl Renderer {
         // the fragment each pixel shows (compare Equal). Without it every triangle
         // drawn before a nearer one over the same pixel was shaded too: an RGB-D frame
         // took about 1.5 times as long to render on lavapipe.
-        let depth_only = |label, entry_point, bias| {
+        let depth_only = |label, entry_point, bias, primitive| {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
                 label: Some(label),
                 layout: Some(&shadow_only_layout),
@@ -277,10 +287,16 @@ impl Renderer {
                 slope_scale: 2.0,
                 clamp: 0.0,
             },
+            primitive,
         );
         // The same vertex shader as the shaded pass, whose position is @invariant, so
         // that the two passes' depths are equal.
-        let prepass_pipeline = depth_only("depth-prepass", "vs_main", Default::default());
+        let prepass_pipeline = depth_only(
+            "depth-prepass",
+            "vs_main",
+            Default::default(),
+            camera_primitive,
+        );
         let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("scene"),
             layout: Some(&layout),
@@ -290,7 +306,7 @@ impl Renderer {
                 compilation_options: Default::default(),
                 buffers: &[Some(vertex_layout.clone())],
             },
-            primitive,
+            primitive: camera_primitive,
             depth_stencil: depth(Default::default(), wgpu::CompareFunction::Equal),
             multisample: wgpu::MultisampleState::default(),
             fragment: Some(wgpu::FragmentState {

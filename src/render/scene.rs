@@ -45,12 +45,15 @@ fn link_mesh(shape: &Shape) -> TriMesh {
                 a + Vector3::new(p.x as f64, p.y as f64, p.z as f64)
             }) / v.len().max(1) as f64;
             for t in idx {
-                let [a, b, c] = t.map(|i| {
+                let [a, mut b, mut c] = t.map(|i| {
                     let p = v[i as usize];
                     nalgebra::Point3::new(p.x as f64, p.y as f64, p.z as f64)
                 });
+                // Counter-clockwise seen from outside, as the renderer, which draws no
+                // back faces, wants.
                 let mut n = (b - a).cross(&(c - a));
                 if n.dot(&(a.coords - centre)) < 0.0 {
+                    std::mem::swap(&mut b, &mut c);
                     n = -n;
                 }
                 let n = n.try_normalize(1e-12).unwrap_or(Vector3::z());
@@ -230,4 +233,92 @@ pub fn check_camera_clear(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::model::RobotModel;
+    use std::collections::HashMap;
+
+    /// Why `mesh` is not closed and wound counter-clockwise seen from outside (each
+    /// edge, found by its ends' positions, met once each way; every face turned the
+    /// way its vertices' normals point; positive volume), or None.
+    fn closed_and_outward(mesh: &TriMesh) -> Option<String> {
+        let key = |i: u32| {
+            let p = mesh.positions[i as usize];
+            [p.x, p.y, p.z].map(|c| (c * 1e7).round() as i64)
+        };
+        let mut edges: HashMap<([i64; 3], [i64; 3]), i32> = HashMap::new();
+        let mut volume = 0.0;
+        for (f, t) in mesh.triangles.iter().enumerate() {
+            let k = t.map(key);
+            if k[0] == k[1] || k[1] == k[2] || k[2] == k[0] {
+                continue;
+            }
+            for j in 0..3 {
+                *edges.entry((k[j], k[(j + 1) % 3])).or_default() += 1;
+            }
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+            let n = (b - a).cross(&(c - a));
+            volume += a.coords.dot(&n) / 6.0;
+            let normals: Vector3<f64> = t.iter().map(|&i| mesh.normals[i as usize]).sum();
+            if n.norm() > 1e-12 && n.dot(&normals) <= 0.0 {
+                return Some(format!("face {f} turns against its normals"));
+            }
+        }
+        if let Some(((a, b), n)) = edges
+            .iter()
+            .find(|(&(a, b), &n)| edges.get(&(b, a)).copied().unwrap_or(0) != n)
+        {
+            return Some(format!(
+                "edge {a:?} -> {b:?} is met {n} times, its reverse not as often"
+            ));
+        }
+        (volume <= 0.0).then(|| format!("volume {volume}"))
+    }
+
+    #[test]
+    fn every_mesh_the_cameras_see_is_closed_and_wound_outward() {
+        // The camera passes cull back faces: an open or inside-out mesh would show
+        // holes. The check itself finds a turned face.
+        let mut cube = TriMesh::cuboid(Vector3::new(0.1, 0.2, 0.3));
+        assert!(closed_and_outward(&cube).is_none());
+        cube.triangles[3].swap(1, 2);
+        assert!(closed_and_outward(&cube).is_some());
+        cube.triangles.remove(3);
+        assert!(closed_and_outward(&cube).is_some());
+
+        let lib = crate::assets::ObjectLibrary::builtin().expect("builtin objects");
+        let mut checked = 0;
+        for o in lib.iter() {
+            assert_eq!(closed_and_outward(&o.mesh), None, "object {}", o.name);
+            checked += 1;
+        }
+        let model = RobotModel::panda();
+        for l in &model.links {
+            for g in &l.visual {
+                assert_eq!(
+                    closed_and_outward(&link_mesh(&g.shape)),
+                    None,
+                    "link {}",
+                    l.name
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 40, "{checked} meshes");
+        // The convex hulls a URDF's mesh files become.
+        let points = vec![
+            nalgebra::Point3::new(0.0, 0.0, 0.0),
+            nalgebra::Point3::new(0.1, 0.0, 0.0),
+            nalgebra::Point3::new(0.0, 0.1, 0.0),
+            nalgebra::Point3::new(0.0, 0.0, 0.1),
+            nalgebra::Point3::new(0.05, 0.05, 0.05),
+        ];
+        assert_eq!(
+            closed_and_outward(&link_mesh(&Shape::ConvexHull { points })),
+            None
+        );
+    }
 }

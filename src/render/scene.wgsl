@@ -106,11 +106,9 @@ fn shadow_factor(world: vec3<f32>, n: vec3<f32>) -> f32 {
 }
 
 @fragment
-fn fs_main(v: VertexOut, @builtin(front_facing) front: bool) -> FragmentOut {
-    var n = normalize(v.normal);
-    if (!front) {
-        n = -n;
-    }
+fn fs_main(v: VertexOut) -> FragmentOut {
+    // Front faces alone reach here (the camera's passes cull back faces).
+    let n = normalize(v.normal);
     let l = -normalize(frame.light_dir.xyz);
     let diffuse = max(dot(n, l), 0.0) * frame.light_dir.w * shadow_factor(v.world, n);
     // Procedural texture: two octaves of value noise keyed by the seed.
