@@ -99,7 +99,6 @@ pub struct Renderer {
     queue: wgpu::Queue,
     pipeline: wgpu::RenderPipeline,
     shadow_pipeline: wgpu::RenderPipeline,
-    prepass_pipeline: wgpu::RenderPipeline,
     bind_layout: wgpu::BindGroupLayout,
     shadow_layout: wgpu::BindGroupLayout,
     uniform: wgpu::Buffer,
@@ -245,58 +244,39 @@ impl Renderer {
             cull_mode: Some(wgpu::Face::Back),
             ..primitive
         };
-        // Passes that test Less write depth; the shaded pass tests Equal against the
-        // pre-pass's depth and leaves it as it is.
-        let depth = |bias: wgpu::DepthBiasState, compare: wgpu::CompareFunction| {
+        let depth = |bias| {
             Some(wgpu::DepthStencilState {
                 format: ZBUF_FORMAT,
-                depth_write_enabled: Some(compare == wgpu::CompareFunction::Less),
-                depth_compare: Some(compare),
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Less),
                 stencil: wgpu::StencilState::default(),
                 bias,
             })
         };
-        // Passes that write depth alone: the light's shadow map, and the camera's
-        // depth pre-pass, after which the shaded pass runs its fragment shader only on
-        // the fragment each pixel shows (compare Equal). Without it every triangle
-        // drawn before a nearer one over the same pixel was shaded too: an RGB-D frame
-        // took about 1.5 times as long to render on lavapipe.
-        let depth_only = |label, entry_point, bias, primitive| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(label),
-                layout: Some(&shadow_only_layout),
-                vertex: wgpu::VertexState {
-                    module: &module,
-                    entry_point: Some(entry_point),
-                    compilation_options: Default::default(),
-                    buffers: &[Some(vertex_layout.clone())],
-                },
-                primitive,
-                depth_stencil: depth(bias, wgpu::CompareFunction::Less),
-                multisample: wgpu::MultisampleState::default(),
-                fragment: None,
-                multiview_mask: None,
-                cache: None,
-            })
-        };
-        let shadow_pipeline = depth_only(
-            "shadow",
-            "vs_shadow",
-            wgpu::DepthBiasState {
+        // The light's pass writes depth alone.
+        let shadow_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("shadow"),
+            layout: Some(&shadow_only_layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_shadow"),
+                compilation_options: Default::default(),
+                buffers: &[Some(vertex_layout.clone())],
+            },
+            primitive,
+            depth_stencil: depth(wgpu::DepthBiasState {
                 constant: 2,
                 slope_scale: 2.0,
                 clamp: 0.0,
-            },
-            primitive,
-        );
-        // The same vertex shader as the shaded pass, whose position is @invariant, so
-        // that the two passes' depths are equal.
-        let prepass_pipeline = depth_only(
-            "depth-prepass",
-            "vs_main",
-            Default::default(),
-            camera_primitive,
-        );
+            }),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: None,
+            multiview_mask: None,
+            cache: None,
+        });
+        // The camera's pass. `render` draws the instances nearest first, so that
+        // lavapipe's early depth test drops most hidden fragments before they are
+        // shaded (see there).
         let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
             label: Some("scene"),
             layout: Some(&layout),
@@ -307,7 +287,7 @@ impl Renderer {
                 buffers: &[Some(vertex_layout.clone())],
             },
             primitive: camera_primitive,
-            depth_stencil: depth(Default::default(), wgpu::CompareFunction::Equal),
+            depth_stencil: depth(Default::default()),
             multisample: wgpu::MultisampleState::default(),
             fragment: Some(wgpu::FragmentState {
                 module: &module,
@@ -356,7 +336,6 @@ impl Renderer {
             queue,
             pipeline,
             shadow_pipeline,
-            prepass_pipeline,
             bind_layout,
             shadow_layout,
             uniform,
@@ -437,13 +416,46 @@ impl Renderer {
                 why: "size must be between 1 and 8192 pixels".into(),
             });
         }
-        // Vertices in the world, one buffer, one draw.
+        // Vertices in the world, one buffer, one draw, the instances nearest first
+        // (by their bounds' centres along the optical axis). A fragment behind one drawn
+        // before it then fails the depth test before it is shaded, and the fragment
+        // shader runs about once a pixel. Before, a depth pre-pass did that (the
+        // triangles drawn into the depth buffer alone, then shaded where their depth
+        // was equal to it), which cost more than the fragments it saved shading: the
+        // two were alternated frame by frame on lavapipe and the order was 3-6 % faster
+        // for the hand camera, 8-13 % for the head's, with the same images byte for byte.
+        let fwd = camera.world_from_camera.rotation * Vector3::z();
+        let cam = camera.world_from_camera.translation.vector;
+        let empty = || {
+            (
+                Point3::new(f64::MAX, f64::MAX, f64::MAX),
+                Point3::new(f64::MIN, f64::MIN, f64::MIN),
+            )
+        };
+        let (mut lo, mut hi) = empty();
+        let mut placed: Vec<(f64, &Instance, Vec<Point3<f64>>)> = instances
+            .iter()
+            .map(|inst| {
+                let world: Vec<Point3<f64>> = inst
+                    .mesh
+                    .positions
+                    .iter()
+                    .map(|p| inst.world_from_mesh * p)
+                    .collect();
+                let (mut a, mut b) = empty();
+                for p in &world {
+                    a = a.inf(p);
+                    b = b.sup(p);
+                }
+                lo = lo.inf(&a);
+                hi = hi.sup(&b);
+                let depth = (nalgebra::center(&a, &b).coords - cam).dot(&fwd);
+                (depth, inst, world)
+            })
+            .collect();
+        placed.sort_by(|a, b| a.0.total_cmp(&b.0));
         let mut verts: Vec<Vertex> = Vec::new();
-        let (mut lo, mut hi) = (
-            Point3::new(f64::MAX, f64::MAX, f64::MAX),
-            Point3::new(f64::MIN, f64::MIN, f64::MIN),
-        );
-        for inst in instances {
+        for (_, inst, world) in &placed {
             let m = &inst.mesh;
             let material = match inst.material {
                 Material::Matte => 0,
@@ -451,15 +463,6 @@ impl Renderer {
                 Material::Dark => 2,
                 Material::Transparent => 3,
             };
-            let world: Vec<Point3<f64>> = m
-                .positions
-                .iter()
-                .map(|p| inst.world_from_mesh * p)
-                .collect();
-            for p in &world {
-                lo = lo.inf(p);
-                hi = hi.sup(p);
-            }
             for t in &m.triangles {
                 for &i in t {
                     let p = world[i as usize];
@@ -531,8 +534,6 @@ impl Renderer {
         } else {
             Some([0, 0, SHADOW_SIZE, SHADOW_SIZE])
         };
-        let fwd = camera.world_from_camera.rotation * Vector3::z();
-        let cam = camera.world_from_camera.translation.vector;
         let u = FrameUniform {
             clip_from_world: to_cols(&clip_from_world),
             light_clip_from_world: to_cols(&light_clip_from_world),
@@ -581,19 +582,12 @@ impl Renderer {
         let t = self.targets.as_ref().expect("made");
         let mut enc = self.device.create_command_encoder(&Default::default());
         let zview = t.zbuf.create_view(&Default::default());
-        for (view, pipeline, scissor) in [
-            (&shadow_view, &self.shadow_pipeline, window),
-            (
-                &zview,
-                &self.prepass_pipeline,
-                Some([0, 0, k.width, k.height]),
-            ),
-        ] {
+        {
             let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("depth-only"),
+                label: Some("shadow"),
                 color_attachments: &[],
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view,
+                    view: &shadow_view,
                     depth_ops: Some(wgpu::Operations {
                         load: wgpu::LoadOp::Clear(1.0),
                         store: wgpu::StoreOp::Store,
@@ -607,14 +601,13 @@ impl Renderer {
             // The rasterizer leaves out what lies outside the scissor, and the
             // texels inside come out as they would without it: the viewport, and so
             // every triangle's texels, stay the same.
-            let Some([x, y, w, h]) = scissor else {
-                continue;
-            };
-            pass.set_scissor_rect(x, y, w, h);
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, &bind, &[]);
-            pass.set_vertex_buffer(0, vbuf.slice(..));
-            pass.draw(0..count, 0..1);
+            if let Some([x, y, w, h]) = window {
+                pass.set_scissor_rect(x, y, w, h);
+                pass.set_pipeline(&self.shadow_pipeline);
+                pass.set_bind_group(0, &bind, &[]);
+                pass.set_vertex_buffer(0, vbuf.slice(..));
+                pass.draw(0..count, 0..1);
+            }
         }
         {
             let views = [
@@ -653,7 +646,7 @@ impl Renderer {
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &zview,
                     depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Load,
+                        load: wgpu::LoadOp::Clear(1.0),
                         store: wgpu::StoreOp::Discard,
                     }),
                     stencil_ops: None,

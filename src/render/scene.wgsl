@@ -29,8 +29,7 @@ struct VertexIn {
 };
 
 struct VertexOut {
-    // Invariant: the depth pre-pass and the shaded pass must compute the same depth.
-    @builtin(position) @invariant clip: vec4<f32>,
+    @builtin(position) clip: vec4<f32>,
     @location(0) world: vec3<f32>,
     @location(1) normal: vec3<f32>,
     @location(2) color: vec3<f32>,
