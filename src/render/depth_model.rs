@@ -87,42 +87,60 @@ impl DepthModel {
         material_of: impl Fn(u32) -> Material + Sync,
         seed: u64,
     ) -> Vec<u16> {
+        if width == 0 || height == 0 {
+            return Vec::new();
+        }
         let threads = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
             .clamp(1, 8);
         let rows_per = height.div_ceil(threads).max(1);
-        // Depth the projector pattern comes back from: none on transparent or
-        // dark surfaces. Worked out once a pixel, for the rows and their neighbours.
-        let mut z = vec![0f32; width * height];
-        std::thread::scope(|s| {
-            for (chunk, rows) in z.chunks_mut(rows_per * width).enumerate() {
-                let material_of = &material_of;
-                s.spawn(move || {
-                    let i0 = chunk * rows_per * width;
-                    for (k, zi) in rows.iter_mut().enumerate() {
-                        let i = i0 + k;
-                        *zi = match material_of(ids[i]) {
-                            Material::Transparent | Material::Dark => 0.0,
-                            _ => depth_m[i],
-                        };
-                    }
-                });
+        // Depth the projector pattern comes back from: none on transparent or dark
+        // surfaces.
+        let material_of = &material_of;
+        let returned = move |y: usize, into: &mut [f32]| {
+            let row = y * width..(y + 1) * width;
+            for (z, (&d, &id)) in into
+                .iter_mut()
+                .zip(depth_m[row.clone()].iter().zip(&ids[row]))
+            {
+                *z = match material_of(id) {
+                    Material::Transparent | Material::Dark => 0.0,
+                    _ => d,
+                };
             }
-        });
+        };
         let mut out = vec![0u16; width * height];
         std::thread::scope(|s| {
             for (chunk, rows) in out.chunks_mut(rows_per * width).enumerate() {
-                let z = &z;
                 s.spawn(move || {
-                    let mut keep = vec![true; width];
+                    let mut scratch = Scratch::new(width);
+                    // The returned depth of the rows above, at and below the one
+                    // worked on.
+                    let mut z = [vec![0f32; width], vec![0f32; width], vec![0f32; width]];
                     let y0 = chunk * rows_per;
+                    if y0 > 0 {
+                        returned(y0 - 1, &mut z[0]);
+                    }
+                    returned(y0, &mut z[1]);
                     for (k, row_out) in rows.chunks_mut(width).enumerate() {
                         let y = y0 + k;
-                        let at = |y: usize| &z[y * width..(y + 1) * width];
-                        let above = (y > 0).then(|| at(y - 1));
-                        let below = (y + 1 < height).then(|| at(y + 1));
-                        self.row(at(y), above, below, y, fx, cx, seed, &mut keep, row_out);
+                        if y + 1 < height {
+                            returned(y + 1, &mut z[2]);
+                        }
+                        let [above, at, below] = &z;
+                        self.row(
+                            at,
+                            (y > 0).then_some(&above[..]),
+                            (y + 1 < height).then_some(&below[..]),
+                            y,
+                            fx,
+                            cx,
+                            seed,
+                            &mut scratch,
+                            row_out,
+                        );
+                        z.rotate_left(1);
                     }
                 });
             }
@@ -141,60 +159,69 @@ impl DepthModel {
         fx: f64,
         cx: f64,
         seed: u64,
-        keep: &mut [bool],
+        scratch: &mut Scratch,
         out: &mut [u16],
     ) {
+        let Scratch {
+            keep,
+            jump,
+            x_right,
+        } = scratch;
         let width = row.len();
         let mut rng = Rng::derive(seed, y as u64);
         let tan_half = (0.5 * self.depth_hfov_deg.to_radians()).tan();
         // Right-imager visibility: pixel u appears at u - d(u) there, with
         // d = fx * B / Z in colour pixels. A nearer point to its right landing
-        // at or left of it hides it (scan right to left).
-        let mut min_right = f64::INFINITY;
+        // at or left of it hides it (scan right to left). First, in a loop the
+        // compiler turns into vector code, where each point lands (no depth: nowhere)
+        // and whether it lies outside that imager's field of view (the left band: the
+        // point's tangent from the right imager, (x - B) / z, below -tan_half); then
+        // the scan, whose running minimum alone is sequential.
         let (fb, inv_fx) = (fx * self.baseline_m, 1.0 / fx);
-        for u in (0..width).rev() {
-            let zu = row[u] as f64;
-            keep[u] = zu > 0.0;
-            if !keep[u] {
-                continue;
-            }
+        let (keep, x_right) = (&mut keep[..width], &mut x_right[..width]);
+        for (u, ((k, xr), &z)) in keep.iter_mut().zip(x_right.iter_mut()).zip(row).enumerate() {
+            let (zu, u) = (z as f64, u as f64);
             let inv_z = 1.0 / zu;
-            let x_right = u as f64 - fb * inv_z;
-            let hidden = min_right < x_right - 0.5;
-            // Outside the right imager's field of view (the left band): the
-            // point's tangent from the right imager, (x - B) / z, below -tan_half.
-            let outside = (u as f64 - cx) * inv_fx - self.baseline_m * inv_z < -tan_half;
-            if hidden || outside {
-                keep[u] = false;
-            }
-            min_right = min_right.min(x_right);
+            let valid = zu > 0.0;
+            let outside = (u - cx) * inv_fx - self.baseline_m * inv_z < -tan_half;
+            *k = valid & !outside;
+            *xr = if valid { u - fb * inv_z } else { f64::INFINITY };
         }
-        // Holes at discontinuities (stereo matching fails on mixed windows).
+        let mut min_right = f64::INFINITY;
+        for (k, &xr) in keep.iter_mut().zip(x_right.iter()).rev() {
+            if min_right < xr - 0.5 {
+                *k = false;
+            }
+            min_right = if xr < min_right { xr } else { min_right };
+        }
+        // Holes at discontinuities (stereo matching fails on mixed windows): a pixel
+        // whose neighbour has no depth or one that differs by more than `edge_jump`.
+        // Worked out for the whole row first, in vector code again (no `||`, whose
+        // branches kept the compiler from it); the loop after draws the random numbers
+        // in the pixels' order, as before.
+        let jump = &mut jump[..width];
+        jump.fill(false);
+        let edge_jump = self.edge_jump;
+        let differs = |zn: f32, zi: f32| {
+            let (zn, zi) = (zn as f64, zi as f64);
+            (zn <= 0.0) | ((zn - zi).abs() > edge_jump * zi)
+        };
+        for (j, (&zi, &zn)) in jump[1..].iter_mut().zip(row[1..].iter().zip(row)) {
+            *j |= differs(zn, zi);
+        }
+        for (j, (&zi, &zn)) in jump.iter_mut().zip(row.iter().zip(&row[1..])) {
+            *j |= differs(zn, zi);
+        }
+        for other in [above, below].into_iter().flatten() {
+            for (j, (&zi, &zn)) in jump.iter_mut().zip(row.iter().zip(other)) {
+                *j |= differs(zn, zi);
+            }
+        }
         let rms_per_z2 = self.rms_m(1.0);
         for x in 0..width {
             let zi = row[x] as f64;
-            if !keep[x] {
-                out[x] = 0;
-                continue;
-            }
-            let jumps = |zn: f32| {
-                let zn = zn as f64;
-                zn <= 0.0 || (zn - zi).abs() > self.edge_jump * zi
-            };
-            let mut jump = false;
-            if x > 0 {
-                jump |= jumps(row[x - 1]);
-            }
-            if x + 1 < width {
-                jump |= jumps(row[x + 1]);
-            }
-            if let Some(a) = above {
-                jump |= jumps(a[x]);
-            }
-            if let Some(b) = below {
-                jump |= jumps(b[x]);
-            }
-            if (jump && rng.f64() < self.edge_dropout)
+            if !keep[x]
+                || (jump[x] && rng.f64() < self.edge_dropout)
                 || !(zi >= self.min_depth_m && zi <= self.max_depth_m)
             {
                 out[x] = 0;
@@ -204,6 +231,23 @@ impl DepthModel {
             // Rounded to millimetres (adding a half and truncating: the value is
             // not negative, and no libm call).
             out[x] = ((noisy * 1000.0).clamp(0.0, u16::MAX as f64) + 0.5) as u16;
+        }
+    }
+}
+
+/// A row's working buffers, made once a thread.
+struct Scratch {
+    keep: Vec<bool>,
+    jump: Vec<bool>,
+    x_right: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(width: usize) -> Self {
+        Scratch {
+            keep: vec![false; width],
+            jump: vec![false; width],
+            x_right: vec![0.0; width],
         }
     }
 }
