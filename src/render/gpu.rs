@@ -99,6 +99,7 @@ pub struct Renderer {
     queue: wgpu::Queue,
     pipeline: wgpu::RenderPipeline,
     shadow_pipeline: wgpu::RenderPipeline,
+    far_pipeline: wgpu::RenderPipeline,
     bind_layout: wgpu::BindGroupLayout,
     shadow_layout: wgpu::BindGroupLayout,
     uniform: wgpu::Buffer,
@@ -274,6 +275,32 @@ impl Renderer {
             multiview_mask: None,
             cache: None,
         });
+        // Depth 1 over the shadow map's window, in place of a clear of the whole map
+        // (a tenth of it, and 6-7 % of an RGB-D frame on lavapipe): texels outside the
+        // window are never looked up (see `shadow_window`), so what they hold from
+        // earlier frames does not matter.
+        let far_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some("shadow-far"),
+            layout: Some(&shadow_only_layout),
+            vertex: wgpu::VertexState {
+                module: &module,
+                entry_point: Some("vs_far"),
+                compilation_options: Default::default(),
+                buffers: &[],
+            },
+            primitive,
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: ZBUF_FORMAT,
+                depth_write_enabled: Some(true),
+                depth_compare: Some(wgpu::CompareFunction::Always),
+                stencil: wgpu::StencilState::default(),
+                bias: Default::default(),
+            }),
+            multisample: wgpu::MultisampleState::default(),
+            fragment: None,
+            multiview_mask: None,
+            cache: None,
+        });
         // The camera's pass. `render` draws the instances nearest first, so that
         // lavapipe's early depth test drops most hidden fragments before they are
         // shaded (see there).
@@ -336,6 +363,7 @@ impl Renderer {
             queue,
             pipeline,
             shadow_pipeline,
+            far_pipeline,
             bind_layout,
             shadow_layout,
             uniform,
@@ -589,7 +617,7 @@ impl Renderer {
                 depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                     view: &shadow_view,
                     depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(1.0),
+                        load: wgpu::LoadOp::Load,
                         store: wgpu::StoreOp::Store,
                     }),
                     stencil_ops: None,
@@ -603,8 +631,10 @@ impl Renderer {
             // every triangle's texels, stay the same.
             if let Some([x, y, w, h]) = window {
                 pass.set_scissor_rect(x, y, w, h);
-                pass.set_pipeline(&self.shadow_pipeline);
                 pass.set_bind_group(0, &bind, &[]);
+                pass.set_pipeline(&self.far_pipeline);
+                pass.draw(0..3, 0..1);
+                pass.set_pipeline(&self.shadow_pipeline);
                 pass.set_vertex_buffer(0, vbuf.slice(..));
                 pass.draw(0..count, 0..1);
             }

@@ -41,6 +41,15 @@ fn vs_shadow(v: VertexIn) -> @builtin(position) vec4<f32> {
     return frame.light_clip_from_world * vec4<f32>(v.position, 1.0);
 }
 
+// One triangle over the whole target at the far plane (depth 1): the shadow map's
+// window is cleared by drawing it there, inside the window's scissor.
+@vertex
+fn vs_far(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
+    let x = f32((i << 1u) & 2u) * 2.0 - 1.0;
+    let y = f32(i & 2u) * 2.0 - 1.0;
+    return vec4<f32>(x, y, 1.0, 1.0);
+}
+
 @vertex
 fn vs_main(v: VertexIn) -> VertexOut {
     var o: VertexOut;
