@@ -245,62 +245,58 @@ impl Renderer {
             cull_mode: Some(wgpu::Face::Back),
             ..primitive
         };
-        let depth = |bias| {
+        let depth = |compare, bias| {
             Some(wgpu::DepthStencilState {
                 format: ZBUF_FORMAT,
                 depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
+                depth_compare: Some(compare),
                 stencil: wgpu::StencilState::default(),
                 bias,
             })
         };
-        // The light's pass writes depth alone.
-        let shadow_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("shadow"),
-            layout: Some(&shadow_only_layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_shadow"),
-                compilation_options: Default::default(),
-                buffers: &[Some(vertex_layout.clone())],
-            },
-            primitive,
-            depth_stencil: depth(wgpu::DepthBiasState {
+        // Pipelines that write depth alone.
+        let depth_only =
+            |label, entry_point, buffers: &[Option<wgpu::VertexBufferLayout>], compare, bias| {
+                device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                    label: Some(label),
+                    layout: Some(&shadow_only_layout),
+                    vertex: wgpu::VertexState {
+                        module: &module,
+                        entry_point: Some(entry_point),
+                        compilation_options: Default::default(),
+                        buffers,
+                    },
+                    primitive,
+                    depth_stencil: depth(compare, bias),
+                    multisample: wgpu::MultisampleState::default(),
+                    fragment: None,
+                    multiview_mask: None,
+                    cache: None,
+                })
+            };
+        // The light's pass.
+        let shadow_pipeline = depth_only(
+            "shadow",
+            "vs_shadow",
+            &[Some(vertex_layout.clone())],
+            wgpu::CompareFunction::Less,
+            wgpu::DepthBiasState {
                 constant: 2,
                 slope_scale: 2.0,
                 clamp: 0.0,
-            }),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: None,
-            multiview_mask: None,
-            cache: None,
-        });
+            },
+        );
         // Depth 1 over the shadow map's window, in place of a clear of the whole map
-        // (a tenth of it, and 6-7 % of an RGB-D frame on lavapipe): texels outside the
+        // (a tenth of it, and 6-8 % of an RGB-D frame on lavapipe): texels outside the
         // window are never looked up (see `shadow_window`), so what they hold from
         // earlier frames does not matter.
-        let far_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("shadow-far"),
-            layout: Some(&shadow_only_layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_far"),
-                compilation_options: Default::default(),
-                buffers: &[],
-            },
-            primitive,
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: ZBUF_FORMAT,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Always),
-                stencil: wgpu::StencilState::default(),
-                bias: Default::default(),
-            }),
-            multisample: wgpu::MultisampleState::default(),
-            fragment: None,
-            multiview_mask: None,
-            cache: None,
-        });
+        let far_pipeline = depth_only(
+            "shadow-far",
+            "vs_far",
+            &[],
+            wgpu::CompareFunction::Always,
+            Default::default(),
+        );
         // The camera's pass. `render` draws the instances nearest first, so that
         // lavapipe's early depth test drops most hidden fragments before they are
         // shaded (see there).
@@ -314,7 +310,7 @@ impl Renderer {
                 buffers: &[Some(vertex_layout.clone())],
             },
             primitive: camera_primitive,
-            depth_stencil: depth(Default::default()),
+            depth_stencil: depth(wgpu::CompareFunction::Less, Default::default()),
             multisample: wgpu::MultisampleState::default(),
             fragment: Some(wgpu::FragmentState {
                 module: &module,
