@@ -812,14 +812,26 @@ fn shadow_window(
 /// wgpu's downlevel defaults at the adapter's texture sizes, with as many inter-stage
 /// variables as the near-eye shader hands on; an error naming the limit where the adapter
 /// allows fewer.
+/// The scene shader's inter-stage variables: `VertexOut`'s locations in scene.wgsl (a
+/// unit test counts them).
+const SCENE_INTER_STAGE_VARIABLES: u32 = 10;
+
 fn required_limits(adapter: &wgpu::Limits, what: &str) -> Result<wgpu::Limits, RenderError> {
     let downlevel = wgpu::Limits::downlevel_defaults().using_resolution(adapter.clone());
-    let needs = super::near_eye::EYE_INTER_STAGE_VARIABLES;
+    let (eye, scene) = (
+        super::near_eye::EYE_INTER_STAGE_VARIABLES,
+        SCENE_INTER_STAGE_VARIABLES,
+    );
+    let (needs, which) = if eye >= scene {
+        (eye, "near-eye")
+    } else {
+        (scene, "scene")
+    };
     let has = adapter.max_inter_stage_shader_variables;
     if has < needs {
         return Err(RenderError::NoAdapter(format!(
             "the adapter found, {what}, passes {has} variables between shader stages, and \
-             the near-eye shader needs {needs}"
+             the {which} shader needs {needs}"
         )));
     }
     Ok(wgpu::Limits {
@@ -969,8 +981,17 @@ fn read_back(device: &wgpu::Device, t: &Targets) -> Result<Frame, RenderError> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
+
+    /// The `@location`s of struct `name` in the WGSL source `src`.
+    pub(in crate::render) fn locations_in(src: &str, name: &str) -> u32 {
+        let start = src
+            .find(&format!("struct {name} {{"))
+            .unwrap_or_else(|| panic!("struct {name}"));
+        let len = src[start..].find("};").expect("the struct's end");
+        src[start..start + len].matches("@location(").count() as u32
+    }
 
     fn light_clip() -> Matrix4<f64> {
         let view = Matrix4::look_at_rh(
@@ -1108,6 +1129,15 @@ mod tests {
                 .count();
             assert_eq!(moved, 0, "camera {i}: {moved} colour values differ");
         }
+    }
+
+    #[test]
+    fn the_scene_shaders_inter_stage_count_is_its_own() {
+        let locations = locations_in(include_str!("scene.wgsl"), "VertexOut");
+        assert_eq!(
+            locations, SCENE_INTER_STAGE_VARIABLES,
+            "scene.wgsl's VertexOut"
+        );
     }
 
     #[test]

@@ -478,12 +478,9 @@ mod tests {
     /// inter-stage variable per `@location` of `Params` in `eye.wgsl`.
     #[test]
     fn the_inter_stage_count_is_the_shaders() {
-        let src = include_str!("eye.wgsl");
-        let start = src.find("struct Params {").expect("Params in eye.wgsl");
-        let len = src[start..].find("};").expect("the end of Params");
-        let locations = src[start..start + len].matches("@location(").count();
+        let locations = crate::render::gpu::tests::locations_in(include_str!("eye.wgsl"), "Params");
         assert_eq!(
-            locations as u32,
+            locations,
             super::EYE_INTER_STAGE_VARIABLES,
             "eye.wgsl's Params has {locations} locations"
         );
